@@ -1,0 +1,1 @@
+"""Calibration models and fitting: wheels, projector, camera, table."""

@@ -1,0 +1,1 @@
+"""The `maru` command, process launcher and lab configurations."""

@@ -1,0 +1,1 @@
+"""The maru cradle serial protocol: packets, codec, streaming decoder, fake cradle. Bytes only."""

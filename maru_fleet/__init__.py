@@ -1,0 +1,1 @@
+"""maru-fleet: deployment service for the maru tabletop swarm."""

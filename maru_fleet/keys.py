@@ -1,0 +1,55 @@
+"""The Zenoh key space, named in one place so no process spells a key by hand."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_PREFIX = "maru"
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions under a configurable prefix (several fleets can share one router)."""
+
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self) -> None:
+        if not self.prefix or self.prefix.startswith("/") or self.prefix.endswith("/"):
+            raise ValueError(f"key prefix {self.prefix!r} must be non-empty, without '/' at either end")
+        if any(not chunk or chunk in {"*", "**"} for chunk in self.prefix.split("/")):
+            raise ValueError(f"key prefix {self.prefix!r} must not hold empty or wildcard chunks")
+
+    def status(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/robot/{robot_id}/status"
+
+    def wheels(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/robot/{robot_id}/wheels"
+
+    def goal(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/robot/{robot_id}/goal"
+
+    def plan(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/robot/{robot_id}/plan"
+
+    def detections(self, camera: str) -> str:
+        return f"{self.prefix}/camera/{camera}/detections"
+
+    @property
+    def fleet_states(self) -> str:
+        return f"{self.prefix}/fleet/states"
+
+    @property
+    def estop(self) -> str:
+        return f"{self.prefix}/fleet/estop"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.prefix}/clock"
+
+    def alive(self, component: str, instance: int | str) -> str:
+        return f"{self.prefix}/alive/{component}/{instance}"
+
+    @property
+    def everything(self) -> str:
+        """Every key of this fleet, for the recorder."""
+        return f"{self.prefix}/**"

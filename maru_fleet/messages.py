@@ -1,0 +1,165 @@
+"""Every message on the Zenoh bus, defined once.
+
+Each model carries a schema version ``v``; a receiver drops a payload whose version differs
+from its own instead of guessing at fields that may have changed meaning. JSON on the wire,
+JSON schema in recordings (``Model.model_json_schema()``).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+ROBOT_ID_MIN = 1
+ROBOT_ID_MAX = 16
+
+RobotId = int  # validated by the models below: 1..16, as the cradle protocol allows
+
+
+class Message(BaseModel):
+    """Base of every bus message: frozen, strict about unknown fields, versioned."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+    v: int = 1
+
+    @field_validator("v")
+    @classmethod
+    def _check_version(cls, value: int) -> int:
+        if value != cls.SCHEMA_VERSION:
+            raise ValueError(
+                f"schema version {value} is not the supported version {cls.SCHEMA_VERSION}"
+            )
+        return value
+
+
+def _robot_id() -> int:
+    return Field(ge=ROBOT_ID_MIN, le=ROBOT_ID_MAX)
+
+
+class RobotStatus(Message):
+    """Raw report of one robot as the driver received it (projector pixels, degrees)."""
+
+    robot_id: int = _robot_id()
+    x_px: int = Field(ge=-32768, le=32767)
+    y_px: int = Field(ge=-32768, le=32767)
+    heading_deg: int = Field(ge=-32768, le=32767)
+    battery_mv: int = Field(ge=-32768, le=32767)
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    charging: bool = False
+    t: float = Field(description="receive time at the driver, seconds on the fleet clock")
+
+
+class WheelCommand(Message):
+    """Wheel-speed bytes for one robot; the driver clamps and watches their freshness."""
+
+    robot_id: int = _robot_id()
+    right: int = Field(ge=-128, le=127)
+    left: int = Field(ge=-128, le=127)
+    seq: int = Field(ge=0)
+    t: float
+
+
+class Marker(BaseModel):
+    """One fiducial seen by a camera: its id and four pixel corners (TL, TR, BR, BL)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    marker_id: int = Field(ge=0)
+    corners: tuple[
+        tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]
+    ]
+
+
+class CameraDetections(Message):
+    """Markers found in one camera frame, stamped with the frame time."""
+
+    camera: str
+    t: float
+    markers: list[Marker] = Field(default_factory=list)
+
+
+PoseSource = Literal["pattern", "camera", "sim", "none"]
+
+
+class RobotState(BaseModel):
+    """Observable state of one robot in world units: all an agent may know of the others."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    robot_id: int = _robot_id()
+    x: float
+    y: float
+    vx: float
+    vy: float
+    heading: float = Field(description="radians, counter-clockwise from +x")
+    radius: float = Field(gt=0)
+    source: PoseSource = "pattern"
+    age: float = Field(ge=0, description="seconds since the pose was measured")
+    tipped: bool = False
+    lost: bool = False
+
+
+class FleetSnapshot(Message):
+    """One tick of the pose server: the observable states of every robot it knows."""
+
+    t: float
+    seq: int = Field(ge=0)
+    robots: list[RobotState] = Field(default_factory=list)
+
+
+class Goal(Message):
+    """Private goal of one robot for one episode; only that robot's agent subscribes."""
+
+    robot_id: int = _robot_id()
+    episode_id: int = Field(ge=0)
+    x: float
+    y: float
+    t: float
+
+
+class Plan(Message):
+    """What an agent decided, for the recorder and replay: planner outputs and timings."""
+
+    robot_id: int = _robot_id()
+    t: float
+    step: int = Field(ge=0)
+    method: str
+    neighbours: list[int] = Field(default_factory=list, description="ids, nearest first")
+    targets: list[float] = Field(default_factory=list, description="target winding numbers")
+    weights: list[float] = Field(default_factory=list, description="winding weights alpha")
+    control: tuple[float, float] = (0.0, 0.0)
+    controller_ms: float = 0.0
+    planner_ms: float = 0.0
+
+
+class EStop(Message):
+    """Emergency stop (active) or its release; any operator host may send a stop."""
+
+    active: bool
+    source: str
+    reason: str = ""
+    t: float
+
+
+class Clock(Message):
+    """Simulation time, published when the simulation runs at another speed than real time."""
+
+    t: float
+    speed: float = Field(gt=0)
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    RobotStatus,
+    WheelCommand,
+    CameraDetections,
+    FleetSnapshot,
+    Goal,
+    Plan,
+    EStop,
+    Clock,
+)

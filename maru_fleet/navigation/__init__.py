@@ -1,0 +1,1 @@
+"""Navigation: winding numbers, robot models, the MPC Controller, the Planner, baselines."""

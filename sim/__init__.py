@@ -1,0 +1,1 @@
+"""Simulation: batch environments, instances, evaluation, the simulated driver, training."""
