@@ -46,6 +46,16 @@ class Keys:
     def clock(self) -> str:
         return f"{self.prefix}/clock"
 
+    @property
+    def sim_truth(self) -> str:
+        """Ground truth of the simulated robots (simulated driver only)."""
+        return f"{self.prefix}/sim/truth"
+
+    @property
+    def sim_teleport(self) -> str:
+        """Places simulated robots between episodes (simulated driver only)."""
+        return f"{self.prefix}/sim/teleport"
+
     def alive(self, component: str, instance: int | str) -> str:
         return f"{self.prefix}/alive/{component}/{instance}"
 

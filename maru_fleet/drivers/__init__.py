@@ -1,0 +1,1 @@
+"""Drivers: the processes that own the robots (serial cradles) and what they share (limits, watchdog)."""

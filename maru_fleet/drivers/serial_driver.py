@@ -1,0 +1,286 @@
+"""The serial driver: owns the cradle ports and turns the bus into radio packets and back.
+
+One reader thread per port feeds a StreamDecoder; every status packet becomes a RobotStatus
+stamped with its receive time on the fleet clock. On open, each cradle is asked which robots it
+serves; configured robots that no cradle serves are reported by id and the others run. A port that
+vanishes (USB unplug) is closed and re-opened every `reopen_s` without disturbing the other ports.
+Wheel commands pass the shared command gate (clamp, watchdog, e-stop) before they are written.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import serial
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from firmware_protocol.codec import encode
+from firmware_protocol.packets import Packet, QueryIds, ServedIds, Status, WheelSpeeds
+from firmware_protocol.stream import StreamDecoder
+from maru_fleet.bus import Bus, Publisher
+from maru_fleet.clock import FleetClock
+from maru_fleet.drivers.core import DriverCore
+from maru_fleet.drivers.gate import CommandGate, DriverLimits, Wheels
+from maru_fleet.messages import ROBOT_ID_MAX, ROBOT_ID_MIN, RobotStatus
+
+log = logging.getLogger(__name__)
+
+READ_TIMEOUT_S = 0.05
+
+
+class SerialDriverConfig(BaseModel):
+    """Cradle ports, the robots expected on them, limits."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    ports: tuple[str, ...] = Field(min_length=1)
+    robots: tuple[int, ...] = Field(default=(), description="expected robot ids; empty: whatever the cradles serve")
+    baudrate: int = 1_000_000
+    limits: DriverLimits = DriverLimits()
+    reopen_s: float = Field(default=0.5, gt=0, description="retry period for a vanished port")
+    id_timeout_s: float = Field(default=1.0, gt=0, description="re-ask a cradle that has not named its robots")
+    wheel_flag: int | None = Field(default=0, description="0 calibrated speed units, 1 raw PWM, None: older firmware")
+
+    @field_validator("robots")
+    @classmethod
+    def _ids(cls, robots: tuple[int, ...]) -> tuple[int, ...]:
+        bad = [r for r in robots if not ROBOT_ID_MIN <= r <= ROBOT_ID_MAX]
+        if bad:
+            raise ValueError(f"robot ids must be {ROBOT_ID_MIN}..{ROBOT_ID_MAX}; got {bad}")
+        return robots
+
+
+class CradlePort:
+    """One cradle: a reader thread that survives the port vanishing; `write` from any thread."""
+
+    def __init__(self, path: str, driver: SerialDriver) -> None:
+        self.path = path
+        self.served: tuple[int, ...] | None = None
+        self.opens = 0
+        self.dropped_writes = 0
+        self._driver = driver
+        self._config = driver.config
+        self._decoder = StreamDecoder()
+        self._serial: serial.Serial | None = None
+        self._asked_at = 0.0
+        self._down_since = time.monotonic()
+        self._warned_closed = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"maru-serial {path}", daemon=True)
+
+    @property
+    def connected(self) -> bool:
+        return self._serial is not None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._close()
+
+    def write(self, data: bytes) -> bool:
+        """Write a packet; False (and counted) while the port is down."""
+        with self._lock:
+            port = self._serial
+            if port is None:
+                self.dropped_writes += 1
+                return False
+            try:
+                port.write(data)
+                return True
+            except (serial.SerialException, OSError) as error:
+                self.dropped_writes += 1
+                failure = error
+        self._lost(failure)
+        return False
+
+    def _open(self) -> bool:
+        try:
+            port = serial.Serial(self.path, baudrate=self._config.baudrate, timeout=READ_TIMEOUT_S)
+        except (serial.SerialException, OSError, ValueError):
+            return False
+        with self._lock:
+            self._serial = port
+        self.opens += 1
+        self.served = None
+        self._decoder.reset()
+        return True
+
+    def _close(self) -> None:
+        with self._lock:
+            port, self._serial = self._serial, None
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _lost(self, error: BaseException) -> None:
+        if self._serial is None:
+            return
+        self._close()
+        self._down_since = time.monotonic()
+        log.warning(
+            "cradle %s lost (%s): retrying every %.1f s; its robots get no commands until it is back",
+            self.path, error, self._config.reopen_s,
+        )
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._serial is None:
+                if not self._open():
+                    if self.opens == 0 and not self._warned_closed:
+                        log.warning("cannot open cradle %s yet: retrying every %.1f s", self.path, self._config.reopen_s)
+                        self._warned_closed = True
+                    self._stop.wait(self._config.reopen_s)
+                    continue
+                if self.opens > 1:
+                    log.info("cradle %s back after %.1f s", self.path, time.monotonic() - self._down_since)
+                else:
+                    log.info("cradle %s open", self.path)
+                self._query_ids()
+            self._read_once()
+
+    def _query_ids(self) -> None:
+        self._asked_at = time.monotonic()
+        self.write(encode(QueryIds()))
+
+    def _read_once(self) -> None:
+        port = self._serial
+        if port is None:
+            return
+        try:
+            data = port.read(max(1, port.in_waiting))
+        except (serial.SerialException, OSError, TypeError, AttributeError) as error:
+            # pyserial raises TypeError/AttributeError when another thread closed the port mid-read.
+            self._lost(error)
+            return
+        if data:
+            for packet in self._decoder.feed(data):
+                self._driver._on_packet(self, packet)
+        if self.served is None and time.monotonic() - self._asked_at > self._config.id_timeout_s:
+            log.warning("cradle %s has not named its robots after %.1f s: asking again", self.path, self._config.id_timeout_s)
+            self._query_ids()
+
+
+class SerialDriver:
+    """Run with `with SerialDriver(config, bus): ...` or `start()` / `stop()`."""
+
+    def __init__(self, config: SerialDriverConfig, bus: Bus, clock: FleetClock | None = None) -> None:
+        self.config = config
+        self.bus = bus
+        self.clock = clock or FleetClock()
+        self._follow = clock is None
+        self.ports = [CradlePort(path, self) for path in config.ports]
+        self.gate = CommandGate(config.limits, config.robots, now=self.clock.now())
+        self.core = DriverCore(bus, self.gate, self.clock, self._write)
+        self.statuses = 0
+        self.unrouted = 0
+        self._routes: dict[int, CradlePort] = {}
+        self._publishers: dict[int, Publisher[RobotStatus]] = {}
+        self._lock = threading.Lock()
+        self._ignored: set[int] = set()
+        self._reported_missing: set[int] = set()
+        self._unrouted_logged: set[int] = set()
+
+    @property
+    def missing(self) -> set[int]:
+        """Configured robots that no answering cradle serves."""
+        served = {r for port in self.ports if port.served is not None for r in port.served}
+        return set(self.config.robots) - served
+
+    def start(self) -> SerialDriver:
+        if self._follow:
+            self.clock.follow(self.bus)
+        self.core.subscribe()
+        for port in self.ports:
+            port.start()
+        self.core.start_timer()
+        log.info("serial driver on %s, robots %s", ", ".join(self.config.ports), list(self.config.robots) or "as served")
+        return self
+
+    def stop(self) -> None:
+        """Stop every robot (repeated), then close the ports."""
+        self.core.close(stop_robots=True)
+        for port in self.ports:
+            port.stop()
+
+    def __enter__(self) -> SerialDriver:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def _write(self, wheels: Wheels) -> None:
+        port = self._routes.get(wheels.robot_id)
+        if port is None and len(self.ports) == 1:
+            port = self.ports[0]
+        if port is None:
+            self.unrouted += 1
+            if wheels.robot_id not in self._unrouted_logged:
+                self._unrouted_logged.add(wheels.robot_id)
+                log.warning("robot %d: no cradle has named it yet; its wheel packets are dropped (counted)", wheels.robot_id)
+            return
+        port.write(encode(WheelSpeeds(wheels.robot_id, wheels.right, wheels.left, self.config.wheel_flag)))
+
+    def _on_packet(self, port: CradlePort, packet: Packet) -> None:
+        if isinstance(packet, Status):
+            self._on_status(port, packet)
+        elif isinstance(packet, ServedIds):
+            self._on_served(port, packet.ids)
+
+    def _on_status(self, port: CradlePort, status: Status) -> None:
+        t = self.clock.now()
+        robot_id = status.robot_id
+        if self.config.robots and robot_id not in self.config.robots:
+            if robot_id not in self._ignored:
+                self._ignored.add(robot_id)
+                log.warning("robot %d reports through %s but is not configured: its reports are ignored", robot_id, port.path)
+            return
+        self._routes[robot_id] = port
+        publisher = self._publishers.get(robot_id)
+        if publisher is None:
+            with self._lock:
+                publisher = self._publishers.get(robot_id)
+                if publisher is None:
+                    publisher = self.bus.publisher(self.bus.keys.status(robot_id), RobotStatus, express=True)
+                    self._publishers[robot_id] = publisher
+            if not self.config.robots:
+                self.gate.add_robots([robot_id], t)
+        publisher.put(RobotStatus(
+            robot_id=robot_id, x_px=status.x_px, y_px=status.y_px, heading_deg=status.heading_deg,
+            battery_mv=status.battery_mv, yaw_deg=status.yaw_deg, pitch_deg=status.pitch_deg,
+            roll_deg=status.roll_deg, charging=status.charging, t=t,
+        ))
+        self.statuses += 1
+
+    def _on_served(self, port: CradlePort, ids: tuple[int, ...]) -> None:
+        port.served = ids
+        wanted = set(self.config.robots) or set(ids)
+        for robot_id in ids:
+            if robot_id in wanted:
+                self._routes[robot_id] = port
+        log.info("cradle %s serves robots %s", port.path, list(ids))
+        now = self.clock.now()
+        if not self.config.robots:
+            self.gate.add_robots(ids, now)
+        self.gate.arm_stops(ids, now)  # reachable now: whatever it was doing before, it stops
+        if not self.config.robots:
+            return
+        extra = sorted(set(ids) - set(self.config.robots))
+        if extra:
+            log.warning("cradle %s also serves robots %s, which are not configured: ignored", port.path, extra)
+        if any(p.connected and p.served is None for p in self.ports):
+            return  # another cradle may still name them
+        served_by = "; ".join(f"{p.path} serves {list(p.served) if p.served is not None else 'unknown (down)'}" for p in self.ports)
+        for robot_id in sorted(self.missing - self._reported_missing):
+            log.error(
+                "robot %d is not served by any cradle (%s): add it to its cradle's target ids "
+                "(SET_TARGET_IDS) or fix the robot list; the other robots run", robot_id, served_by,
+            )
+        self._reported_missing = set(self.missing)
