@@ -1,0 +1,1 @@
+"""Recording the fleet's bus to MCAP (readable in Foxglove) and reading recordings back."""

@@ -1,0 +1,225 @@
+"""The paper's statistics: rates with Wilson intervals, McNemar's exact test on success paired
+by instance, Wilcoxon's signed-rank test on extra time where both succeeded, and the drop in
+success between two sets of runs of the same instances (simulation versus hardware)."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+from scipy import stats
+
+from maru_fleet.report.episodes import Episode
+
+CONFIDENCE = 0.95
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Wilson score interval of a proportion; sensible at 0 % and 100 %, unlike the normal one."""
+    if trials <= 0:
+        return (0.0, 1.0)
+    if not 0 <= successes <= trials:
+        raise ValueError(f"{successes} successes out of {trials} trials")
+    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
+    p = successes / trials
+    denominator = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return (low, high)
+
+
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant pairs (a binomial test at 1/2)."""
+    discordant = only_a + only_b
+    if discordant == 0:
+        return 1.0
+    return float(stats.binomtest(only_a, discordant, 0.5, alternative="two-sided").pvalue)
+
+
+def wilcoxon_signed_rank(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """Two-sided Wilcoxon signed-rank p-value of paired samples; None when there are no pairs."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.shape != y.shape:
+        raise ValueError(f"paired samples differ in length: {x.size} and {y.size}")
+    if x.size == 0:
+        return None
+    if np.all(x == y):
+        return 1.0
+    return float(stats.wilcoxon(x, y, alternative="two-sided").pvalue)
+
+
+@dataclass(frozen=True)
+class Rate:
+    count: int
+    total: int
+
+    @property
+    def value(self) -> float:
+        return self.count / self.total if self.total else float("nan")
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(self.count, self.total)
+
+
+@dataclass(frozen=True)
+class GroupSummary:
+    """One method on one setting (agent count, instance kind)."""
+
+    method: str
+    robots: int
+    kind: str
+    episodes: int
+    success: Rate
+    collision: Rate
+    timeout: Rate
+    other: dict[str, int]
+    """tipped, lost and aborted episodes (hardware only)."""
+    mean_extra_time: float
+    """Over every robot of every episode, failures at the limit: the published figure."""
+    mean_extra_time_success: float | None
+
+
+def summarize(episodes: Sequence[Episode]) -> list[GroupSummary]:
+    groups: dict[tuple[int, str, str], list[Episode]] = defaultdict(list)
+    for episode in episodes:
+        groups[(episode.robots, episode.kind, episode.method)].append(episode)
+    summaries = []
+    for (robots, kind, method), rows in sorted(groups.items()):
+        outcomes = Counter(row.outcome for row in rows)
+        n = len(rows)
+        successes = [row.extra_time for row in rows if row.success]
+        summaries.append(
+            GroupSummary(
+                method=method,
+                robots=robots,
+                kind=kind,
+                episodes=n,
+                success=Rate(outcomes["success"], n),
+                collision=Rate(outcomes["collision"], n),
+                timeout=Rate(outcomes["timeout"], n),
+                other={k: v for k, v in sorted(outcomes.items()) if k not in {"success", "collision", "timeout"}},
+                mean_extra_time=float(np.mean([row.extra_time for row in rows])),
+                mean_extra_time_success=float(np.mean(successes)) if successes else None,
+            )
+        )
+    return summaries
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Method a against method b on the instances both ran, in one setting."""
+
+    robots: int
+    kind: str
+    a: str
+    b: str
+    pairs: int
+    both: int
+    only_a: int
+    only_b: int
+    neither: int
+    mcnemar_p: float
+    mean_extra_a: float | None
+    mean_extra_b: float | None
+    wilcoxon_p: float | None
+
+
+def _by_index(episodes: Sequence[Episode]) -> dict[tuple[int, str, str], dict[int, Episode]]:
+    table: dict[tuple[int, str, str], dict[int, Episode]] = defaultdict(dict)
+    for episode in episodes:
+        table[(episode.robots, episode.kind, episode.method)][episode.index] = episode
+    return table
+
+
+def compare(
+    robots: int, kind: str, a: str, rows_a: dict[int, Episode], b: str, rows_b: dict[int, Episode]
+) -> PairedComparison:
+    """McNemar on success over shared indices; Wilcoxon on extra time where both succeeded."""
+    common = sorted(rows_a.keys() & rows_b.keys())
+    both = [i for i in common if rows_a[i].success and rows_b[i].success]
+    only_a = sum(1 for i in common if rows_a[i].success and not rows_b[i].success)
+    only_b = sum(1 for i in common if rows_b[i].success and not rows_a[i].success)
+    extra_a = [rows_a[i].extra_time for i in both]
+    extra_b = [rows_b[i].extra_time for i in both]
+    return PairedComparison(
+        robots=robots,
+        kind=kind,
+        a=a,
+        b=b,
+        pairs=len(common),
+        both=len(both),
+        only_a=only_a,
+        only_b=only_b,
+        neither=len(common) - len(both) - only_a - only_b,
+        mcnemar_p=mcnemar_exact(only_a, only_b),
+        mean_extra_a=float(np.mean(extra_a)) if both else None,
+        mean_extra_b=float(np.mean(extra_b)) if both else None,
+        wilcoxon_p=wilcoxon_signed_rank(extra_a, extra_b),
+    )
+
+
+def compare_methods(episodes: Sequence[Episode]) -> list[PairedComparison]:
+    """Every pair of methods in every setting, paired by instance index."""
+    table = _by_index(episodes)
+    settings: dict[tuple[int, str], list[str]] = defaultdict(list)
+    for robots, kind, method in table:
+        settings[(robots, kind)].append(method)
+    result = []
+    for (robots, kind), methods in sorted(settings.items()):
+        for a, b in combinations(sorted(methods), 2):
+            comparison = compare(robots, kind, a, table[(robots, kind, a)], b, table[(robots, kind, b)])
+            if comparison.pairs:
+                result.append(comparison)
+    return result
+
+
+@dataclass(frozen=True)
+class Drop:
+    """Success in the reference runs minus success in the examined runs, on shared instances."""
+
+    method: str
+    robots: int
+    kind: str
+    pairs: int
+    success_examined: float
+    success_reference: float
+    mcnemar_p: float
+
+    @property
+    def points(self) -> float:
+        return 100.0 * (self.success_reference - self.success_examined)
+
+
+def success_drop(examined: Sequence[Episode], reference: Sequence[Episode]) -> list[Drop]:
+    """E.g. examined = hardware sessions, reference = simulation of the same instances."""
+    ours, theirs = _by_index(examined), _by_index(reference)
+    drops = []
+    for key in sorted(ours.keys() & theirs.keys()):
+        robots, kind, method = key
+        common = sorted(ours[key].keys() & theirs[key].keys())
+        if not common:
+            continue
+        mine = [ours[key][i].success for i in common]
+        other = [theirs[key][i].success for i in common]
+        drops.append(
+            Drop(
+                method=method,
+                robots=robots,
+                kind=kind,
+                pairs=len(common),
+                success_examined=float(np.mean(mine)),
+                success_reference=float(np.mean(other)),
+                mcnemar_p=mcnemar_exact(
+                    sum(1 for m, o in zip(mine, other) if m and not o),
+                    sum(1 for m, o in zip(mine, other) if o and not m),
+                ),
+            )
+        )
+    return drops
