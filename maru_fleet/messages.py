@@ -18,9 +18,13 @@ RobotId = int  # validated by the models below: 1..16, as the cradle protocol al
 
 
 class Message(BaseModel):
-    """Base of every bus message: frozen, strict about unknown fields, versioned."""
+    """Base of every bus message: frozen, strict about unknown fields, versioned.
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    NaN and infinity are refused at construction: JSON cannot carry them (pydantic writes
+    null), so such a message would be dropped by every receiver instead of failing at its source.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     SCHEMA_VERSION: ClassVar[int] = 1
     v: int = 1
@@ -67,7 +71,7 @@ class WheelCommand(Message):
 class Marker(BaseModel):
     """One fiducial seen by a camera: its id and four pixel corners (TL, TR, BR, BL)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     marker_id: int = Field(ge=0)
     corners: tuple[
@@ -89,7 +93,7 @@ PoseSource = Literal["pattern", "camera", "sim", "none"]
 class RobotState(BaseModel):
     """Observable state of one robot in world units: all an agent may know of the others."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     robot_id: int = _robot_id()
     x: float
