@@ -43,6 +43,11 @@ class Keys:
         return f"{self.prefix}/fleet/estop"
 
     @property
+    def estop_release(self) -> str:
+        """Releases count only here; only fleet identities may publish on it (docs/security.md)."""
+        return f"{self.prefix}/fleet/estop/release"
+
+    @property
     def clock(self) -> str:
         return f"{self.prefix}/clock"
 

@@ -142,7 +142,7 @@ class Plan(Message):
 
 
 class EStop(Message):
-    """Emergency stop (active) or its release; any operator host may send a stop."""
+    """Emergency stop (active) or its release; anyone may stop, a release counts only on Keys.estop_release."""
 
     active: bool
     source: str
