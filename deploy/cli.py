@@ -23,6 +23,13 @@ COMMAND_MODULES = (
     "deploy.commands.protocol_cmd",
     "deploy.commands.eval_cmd",
     "deploy.commands.demo_cmd",
+    "deploy.commands.driver_cmd",
+    "deploy.commands.record_cmd",
+    "deploy.commands.report_cmd",
+    "deploy.commands.router_cmd",
+    "deploy.commands.up_cmd",
+    "deploy.commands.agent_cmd",
+    "deploy.commands.pose_cmd",
 )
 
 

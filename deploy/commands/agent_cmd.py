@@ -1,0 +1,68 @@
+"""`maru agent --robot ID`: one robot's agent process (its own machine or the launcher's)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("agent")
+    def agent(
+        robot: int = typer.Option(..., "--robot", help="robot id (1-16) this agent drives"),
+        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take settings from"),
+        method: Optional[str] = typer.Option(None, help="auto (wnum if trained weights exist, else vanilla), vanilla, tmpc, wnum, orca"),
+        fleet_size: Optional[int] = typer.Option(None, help="robots in the fleet (picks weights and planner); default: from --config, else 7"),
+        wheels: Optional[Path] = typer.Option(None, help="wheel calibration file of this robot (default: the published fit)"),
+        planner: Optional[Path] = typer.Option(None, help="trained planner weights (.npz) for wnum"),
+        allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
+        period: Optional[float] = typer.Option(None, help="control period in fleet seconds (default 0.1)"),
+        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
+        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
+        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+    ) -> None:
+        """Drive one robot: fleet snapshot and own goal in, wheel bytes and plan out, every period."""
+        import logging
+
+        from maru_fleet.agent import Agent, AgentError, AgentSettings, build_core
+        from maru_fleet.bus import Bus, BusError
+        from maru_fleet.clock import FleetClock
+
+        lab = load_config_or_exit(config)
+        if lab is not None and robot not in lab.robot_ids:
+            raise fail(f"robot {robot} is not in {config} (robots {lab.robot_ids})")
+        entry = lab.robot(robot) if lab is not None else None
+        settings = AgentSettings(
+            robot_id=robot,
+            method=method or (lab.method if lab else "auto"),
+            fleet_size=fleet_size or (len(lab.robots) if lab else 7),
+            period=period or (lab.rates.control_period if lab else 0.1),
+            stale_after=lab.rates.stale_after if lab else 0.3,
+            goal_tolerance=lab.goal_tolerance if lab else 0.30,
+            table=lab.table.as_tuple() if lab else (-4.0, 3.6, -2.6, 2.6),
+            wheels=wheels or (entry.wheels if entry else None),
+            planner=planner or (lab.planner if lab else None),
+            allow_untrained=allow_untrained or (lab.allow_untrained if lab else False),
+        )
+        if settings.method not in ("auto", "vanilla", "tmpc", "wnum", "orca"):
+            raise fail(f"unknown method {settings.method!r}: use auto, vanilla, tmpc, wnum or orca")
+        if not 1 <= robot <= 16:
+            raise fail(f"robot id {robot} is outside 1-16")
+        try:
+            core = build_core(settings)
+        except AgentError as error:
+            raise fail(str(error)) from None
+        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        stop = stop_on_signals()
+        try:
+            with Bus(cfg) as bus:
+                clock = FleetClock()
+                clock.follow(bus)
+                Agent(bus, core, clock, settings).run(stop)
+        except BusError as error:
+            raise fail(str(error)) from None
+        logging.getLogger(__name__).debug("agent %d exited", robot)

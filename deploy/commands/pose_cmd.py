@@ -1,0 +1,56 @@
+"""`maru pose`: the pose server (raw robot status -> one fleet snapshot per tick)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("pose")
+    def pose(
+        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take settings from"),
+        projector: Optional[Path] = typer.Option(None, help="projector calibration file (default: 100 px per unit)"),
+        rate: Optional[float] = typer.Option(None, help="snapshots per fleet second (default 20)"),
+        lost_after: Optional[float] = typer.Option(None, help="a robot unseen this long is flagged lost (s)"),
+        radius: Optional[float] = typer.Option(None, help="planning radius reported for every robot"),
+        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
+        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
+        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+    ) -> None:
+        """Publish the fleet's observable states: calibrated poses, measured velocities, flags."""
+        from calibration.projector import ProjectorCalibration
+        from calibration.wheels import WheelModel
+        from maru_fleet.bus import Bus, BusError
+        from maru_fleet.clock import FleetClock
+        from maru_fleet.pose.estimator import PoseEstimator, PoseSettings
+        from maru_fleet.pose.server import PoseServer
+
+        lab = load_config_or_exit(config)
+        projector_file = projector or (lab.projector if lab else None)
+        try:
+            calibration = ProjectorCalibration.load(projector_file) if projector_file else ProjectorCalibration()
+        except ValueError as error:
+            raise fail(str(error)) from None
+        try:
+            wheels = {r.id: WheelModel.load(r.wheels) for r in (lab.robots if lab else []) if r.wheels}
+        except ValueError as error:
+            raise fail(str(error)) from None
+        settings = PoseSettings(
+            radius=radius or (lab.planning_radius if lab else 0.20),
+            lost_after=lost_after or (lab.rates.lost_after if lab else 1.0),
+        )
+        hz = rate or (lab.rates.pose_hz if lab else 20.0)
+        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        stop = stop_on_signals()
+        try:
+            with Bus(cfg) as bus:
+                clock = FleetClock()
+                clock.follow(bus)
+                PoseServer(bus, PoseEstimator(calibration, settings), clock, hz, wheels).run(stop)
+        except BusError as error:
+            raise fail(str(error)) from None

@@ -1,0 +1,64 @@
+"""`maru up --config FILE`: bring the whole fleet up from one lab configuration and keep it up."""
+
+from __future__ import annotations
+
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from deploy.stack_options import DEFAULT_CONFIG, fail, load_config_or_exit, stop_on_signals
+
+
+def _missing_files(lab) -> list[str]:
+    """Calibration and weight files the configuration names but the disk lacks."""
+    named = [(f"robots[{r.id}].wheels", r.wheels) for r in lab.robots]
+    named += [("projector", lab.projector), ("planner", lab.planner)]
+    return [f"{field}: {path}" for field, path in named if path is not None and not Path(path).is_file()]
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("up")
+    def up(
+        config: Path = typer.Option(DEFAULT_CONFIG, "--config", help="lab configuration (robots, cradles, table, calibration, method)"),
+        run_dir: Optional[Path] = typer.Option(None, help="where this run's logs go (default runs/up-DATE-TIME)"),
+        remote_agent: Optional[list[int]] = typer.Option(
+            None, "--remote-agent", help="robot whose agent runs on another machine (repeatable): not started here"
+        ),
+        quiet: bool = typer.Option(False, help="do not echo the children's logs (they still go to the log dir)"),
+    ) -> None:
+        """Start driver, pose server and one agent per robot, supervised; Ctrl-C stops every robot.
+
+        A crashed process is restarted with backoff and the event logged; all logs go to one dir.
+        To run an agent on another machine: `--remote-agent ID` here, a reachable router address
+        in the configuration (router: tcp/0.0.0.0:7447), and there: `maru agent --robot ID
+        --config FILE --connect tcp/THIS_HOST:7447 --listen tcp/THAT_HOST_IP:0`.
+        """
+        from deploy.fleet_stack import Fleet
+        from maru_fleet.bus import BusError
+
+        lab = load_config_or_exit(config)
+        missing = _missing_files(lab)
+        if missing:
+            raise fail(f"{config} names files that do not exist ({'; '.join(missing)}): calibrate or fix the paths")
+        remote = sorted(set(remote_agent or ()))
+        unknown = [r for r in remote if r not in lab.robot_ids]
+        if unknown:
+            raise fail(f"--remote-agent {unknown}: not robots of {config} ({lab.robot_ids})")
+        run_dir = run_dir or Path("runs") / f"up-{datetime.now():%Y%m%d-%H%M%S}"
+        stop = stop_on_signals()
+        try:
+            fleet = Fleet(lab, run_dir, echo=None if quiet else sys.stdout, skip_agents=remote)
+        except BusError as error:
+            raise fail(str(error)) from None
+        with fleet:
+            typer.echo(
+                f"fleet {lab.name!r} up: {lab.driver} driver, {len(lab.robots) - len(remote)} local agents "
+                f"({lab.method}), router {lab.router}, logs in {fleet.supervisor.log_dir}. Ctrl-C stops every robot.",
+                err=True,
+            )
+            stop.wait()
+            typer.echo("stopping: e-stop, then every process", err=True)
+        typer.echo(f"fleet stopped; logs in {fleet.supervisor.log_dir}", err=True)

@@ -1,0 +1,135 @@
+"""The whole live fleet from one lab configuration: router, driver, pose server, one agent per robot.
+
+`maru up`, `maru demo` and the stack tests all bring the fleet up through `Fleet`, so the
+process layout, the order of start-up and the way it stops (e-stop first, then every child,
+then the router) exist once.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import yaml
+
+from deploy.launcher import ChildSpec, Supervisor, command_argv
+from maru_fleet.config import LabConfig
+
+log = logging.getLogger(__name__)
+
+ESTOP_REPEAT_S = 0.5  # an active e-stop is re-sent so that a restarted agent hears it too
+
+
+def local_endpoint(router: str) -> str:
+    """Where processes on this machine reach the router (0.0.0.0 / [::] become loopback)."""
+    return re.sub(r"^(tcp|udp)/(0\.0\.0\.0|\[::\]):", r"\1/127.0.0.1:", router)
+
+
+def children(lab: LabConfig, lab_file: Path, endpoint: str, skip_agents: Sequence[int] = ()) -> list[ChildSpec]:
+    """The fleet's processes, in start-up order (agents in `skip_agents` run elsewhere)."""
+    common = ["--config", str(lab_file), "--connect", endpoint]
+    drivers = "deploy.commands.driver_cmd"
+    if lab.driver == "serial":
+        driver = [ChildSpec("driver", command_argv(drivers, "driver", "serial", *common))]
+    elif lab.sim.fake_cradle:
+        pty = str(lab_file.parent / "cradle.pty")
+        driver = [
+            ChildSpec("sim-cradle", command_argv(drivers, "driver", "sim", "--cradle", pty, *common)),
+            ChildSpec("driver", command_argv(drivers, "driver", "serial", "--port", pty, *common)),
+        ]
+    else:
+        driver = [ChildSpec("driver", command_argv(drivers, "driver", "sim", *common))]
+    pose = ChildSpec("pose", command_argv("deploy.commands.pose_cmd", "pose", *common))
+    agents = [
+        ChildSpec(f"agent-{rid}", command_argv("deploy.commands.agent_cmd", "agent", "--robot", str(rid), *common))
+        for rid in lab.robot_ids
+        if rid not in skip_agents
+    ]
+    return [*driver, pose, *agents]
+
+
+class Fleet:
+    """Context manager: hosts the router, supervises every child, stops robots on the way out."""
+
+    def __init__(
+        self, lab: LabConfig, run_dir: Path, echo: TextIO | None = None, skip_agents: Sequence[int] = ()
+    ) -> None:
+        from maru_fleet.bus import Bus, BusConfig
+        from maru_fleet.clock import FleetClock
+
+        self.lab = lab
+        self.skip_agents = list(skip_agents)
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.lab_file = self.run_dir / "lab.yaml"
+        self.lab_file.write_text(yaml.safe_dump(lab.model_dump(mode="json"), sort_keys=False))
+        self.endpoint = local_endpoint(lab.router)
+        self.bus = Bus(BusConfig.router(listen=(lab.router,), prefix=lab.prefix))
+        self.clock = FleetClock()
+        self.clock.follow(self.bus)
+        self.supervisor = Supervisor(self.run_dir / "logs", echo=echo)
+        self._estop_active = threading.Event()
+        self._closed = threading.Event()
+        self._estop_thread = threading.Thread(target=self._repeat_estop, name="estop", daemon=True)
+        self._estop_thread.start()
+
+    def start(self) -> Fleet:
+        for spec in children(self.lab, self.lab_file, self.endpoint, self.skip_agents):
+            self.supervisor.start(spec)
+        return self
+
+    def __enter__(self) -> Fleet:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _publish_estop(self, active: bool, reason: str) -> None:
+        from maru_fleet.messages import EStop
+
+        self.bus.publish(self.bus.keys.estop, EStop(active=active, source="launcher", reason=reason, t=self.clock.now()))
+
+    def estop(self, active: bool = True, reason: str = "operator") -> None:
+        """Stop (or release) every robot at once."""
+        if active:
+            self._estop_active.set()
+        else:
+            self._estop_active.clear()
+        self._publish_estop(active, reason)
+
+    def _repeat_estop(self) -> None:
+        while not self._closed.wait(ESTOP_REPEAT_S):
+            if self._estop_active.is_set():
+                self._publish_estop(True, "e-stop held")
+
+    def place(self, positions: np.ndarray, facing: np.ndarray | None = None) -> None:
+        """Simulated fleets only: teleport the robots (config order) to `positions`, facing `facing`."""
+        from sim.sim_topics import SimPose, SimTeleport
+
+        if self.lab.driver != "sim":
+            raise RuntimeError("only a simulated fleet can be placed; real robots drive to their starts")
+        positions = np.asarray(positions, dtype=np.float64)
+        towards = positions if facing is None else np.asarray(facing, dtype=np.float64)
+        heading = np.arctan2(towards[:, 1] - positions[:, 1], towards[:, 0] - positions[:, 0])
+        poses = [
+            SimPose(robot_id=rid, x=float(x), y=float(y), heading=float(h))
+            for rid, (x, y), h in zip(self.lab.robot_ids, positions, heading)
+        ]
+        self.bus.publish(self.bus.keys.sim_teleport, SimTeleport(poses=poses, t=self.clock.now()))
+
+    def close(self) -> None:
+        """E-stop, stop every child (agents zero their wheels, the driver stops its robots), close."""
+        if self._closed.is_set():
+            return
+        self.estop(True, "fleet shutting down")
+        time.sleep(0.2)
+        self.supervisor.close()
+        self._closed.set()
+        self.bus.close()
+        log.info("fleet stopped; logs in %s", self.supervisor.log_dir)

@@ -1,0 +1,249 @@
+"""Supervisor of the fleet's child processes: start, restart on crash, gather logs, stop all.
+
+Every child's stdout and stderr go, line by line and prefixed with the child's name, to one
+combined log (and optionally the console) plus a file per child, so one place tells the story
+of a run. A child that dies unexpectedly is restarted with a growing backoff and the event is
+logged; `stop_all` asks every child to stop (SIGTERM: agents zero their wheels) and kills
+stragglers.
+
+Run as `python -m deploy.launcher MODULE ARGS...` it runs one `deploy.commands` module on its
+own, which keeps each child's start-up to the imports that command needs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+log = logging.getLogger(__name__)
+
+
+def command_argv(module: str, *args: str) -> list[str]:
+    """Command line running one `deploy.commands` module's command in a fresh interpreter."""
+    return [sys.executable, "-m", "deploy.launcher", module, *args]
+
+
+@dataclass
+class ChildSpec:
+    """A process to keep running: a name for its log prefix and its command line."""
+
+    name: str
+    argv: list[str]
+    restart: bool = True
+    env: dict[str, str] | None = None
+
+
+@dataclass
+class SupervisorEvent:
+    """A child's exit or restart, as logged."""
+
+    t: float
+    name: str
+    text: str
+
+
+@dataclass
+class _Child:
+    spec: ChildSpec
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    backoff: float = 0.0
+    restart_at: float | None = None
+    reader: threading.Thread | None = None
+    log_file: TextIO | None = None
+
+
+@dataclass
+class BackoffPolicy:
+    """Restart delays: `first`, doubling per crash up to `cap`; reset after `healthy` seconds up."""
+
+    first: float = 0.5
+    cap: float = 8.0
+    healthy: float = 10.0
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+@dataclass
+class Supervisor:
+    """Keeps a set of child processes running; thread-safe; `close()` stops everything."""
+
+    log_dir: Path
+    echo: TextIO | None = None
+    policy: BackoffPolicy = field(default_factory=BackoffPolicy)
+    on_event: Callable[[SupervisorEvent], None] | None = None
+    events: list[SupervisorEvent] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.log_dir = Path(self.log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._children: dict[str, _Child] = {}
+        self._lock = threading.Lock()
+        self._out_lock = threading.Lock()
+        self._combined = open(self.log_dir / "all.log", "a", buffering=1)
+        self._stopping = False
+        self._watcher = threading.Thread(target=self._watch, name="supervisor", daemon=True)
+        self._watcher.start()
+
+    def _emit(self, name: str, line: str) -> None:
+        text = f"[{name}] {line.rstrip()}\n"
+        with self._out_lock:
+            self._combined.write(text)
+            if self.echo is not None:
+                self.echo.write(text)
+                self.echo.flush()
+
+    def _event(self, name: str, text: str) -> None:
+        event = SupervisorEvent(time.time(), name, text)
+        self.events.append(event)
+        log.warning("%s: %s", name, text)
+        self._emit("supervisor", f"{name}: {text}")
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def _spawn(self, child: _Child) -> None:
+        spec = child.spec
+        env = {**os.environ, **(spec.env or {}), "PYTHONUNBUFFERED": "1"}
+        if child.log_file is None:
+            child.log_file = open(self.log_dir / f"{spec.name}.log", "a", buffering=1)
+        child.proc = subprocess.Popen(
+            spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env, text=True, bufsize=1, start_new_session=True,
+        )
+        child.started_at = time.monotonic()
+        child.restart_at = None
+        child.reader = threading.Thread(target=self._read, args=(child, child.proc), daemon=True)
+        child.reader.start()
+
+    def _read(self, child: _Child, proc: subprocess.Popen) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if child.log_file is not None and not child.log_file.closed:
+                child.log_file.write(line)
+            self._emit(child.spec.name, line)
+
+    def start(self, spec: ChildSpec) -> None:
+        """Start a child (its name must be new)."""
+        with self._lock:
+            if spec.name in self._children:
+                raise ValueError(f"a child named {spec.name!r} is already supervised")
+            child = _Child(spec)
+            self._children[spec.name] = child
+            self._spawn(child)
+        self._emit("supervisor", f"started {spec.name} (pid {child.proc.pid})")
+
+    def pid(self, name: str) -> int | None:
+        with self._lock:
+            child = self._children.get(name)
+            return None if child is None or child.proc is None else child.proc.pid
+
+    def restarts(self, name: str) -> int:
+        with self._lock:
+            return self._children[name].restarts
+
+    def running(self, name: str) -> bool:
+        with self._lock:
+            child = self._children.get(name)
+            return child is not None and child.proc is not None and child.proc.poll() is None
+
+    def _watch(self) -> None:
+        while True:
+            time.sleep(0.05)
+            with self._lock:
+                if self._stopping:
+                    return
+                now = time.monotonic()
+                for child in self._children.values():
+                    self._check(child, now)
+
+    def _check(self, child: _Child, now: float) -> None:
+        proc = child.proc
+        if child.restart_at is not None:
+            if now >= child.restart_at:
+                child.restarts += 1
+                self._spawn(child)
+                self._event(child.spec.name, f"restarted (restart {child.restarts}, pid {child.proc.pid})")
+            return
+        if proc is None or proc.poll() is None:
+            return
+        uptime = now - child.started_at
+        how = _describe_exit(proc.returncode)
+        if not child.spec.restart:
+            child.proc = None
+            self._event(child.spec.name, f"{how} after {uptime:.1f} s; not restarted")
+            return
+        policy = self.policy
+        child.backoff = policy.first if uptime >= policy.healthy or child.backoff == 0 else min(child.backoff * 2, policy.cap)
+        child.restart_at = now + child.backoff
+        self._event(child.spec.name, f"{how} after {uptime:.1f} s; restarting in {child.backoff:.1f} s")
+
+    def stop_all(self, timeout: float = 3.0) -> None:
+        """SIGTERM every child (they stop their robots), then SIGKILL what is left after `timeout`."""
+        with self._lock:
+            self._stopping = True
+            procs = [(c.spec.name, c.proc) for c in self._children.values() if c.proc is not None]
+        for _name, proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        deadline = time.monotonic() + timeout
+        for name, proc in procs:
+            try:
+                proc.wait(max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                self._emit("supervisor", f"{name} did not stop within {timeout:.0f} s: killed")
+        for child in self._children.values():
+            if child.reader is not None:
+                child.reader.join(1.0)
+
+    def close(self) -> None:
+        """Stop every child and close the log files."""
+        self.stop_all()
+        with self._out_lock:
+            for child in self._children.values():
+                if child.log_file is not None:
+                    child.log_file.close()
+            self._combined.close()
+
+
+def _run_command_module(argv: list[str]) -> None:
+    """Entry of a child: `python -m deploy.launcher deploy.commands.X_cmd COMMAND ARGS...`."""
+    import typer
+
+    logging.basicConfig(
+        level=os.environ.get("MARU_LOG", "INFO").upper(),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not argv:
+        raise SystemExit("usage: python -m deploy.launcher deploy.commands.MODULE COMMAND [ARGS...]")
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+
+    @app.callback()
+    def _group() -> None:
+        """One maru command, run as a supervised child."""
+
+    importlib.import_module(argv[0]).register(app)
+    app(args=argv[1:], prog_name="maru")
+
+
+if __name__ == "__main__":
+    _run_command_module(sys.argv[1:])

@@ -1,0 +1,65 @@
+"""Pieces shared by the live-stack commands (agent, pose, up, demo): bus options, clean stops."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+
+import typer
+
+from maru_fleet.config import ConfigError, LabConfig, load_lab_config
+
+CONFIGS_DIR = Path(__file__).resolve().parent / "configs"
+DEFAULT_CONFIG = CONFIGS_DIR / "sim-7.yaml"
+
+CONNECT_HELP = "Zenoh endpoint to connect to (repeatable), e.g. tcp/ROUTER_HOST:7447 from another machine"
+LISTEN_HELP = "Zenoh endpoint to listen on (repeatable); from another machine use an address the fleet can reach"
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    """One-line operator error and a non-zero exit (raise the result)."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code=code)
+
+
+def load_config_or_exit(path: Path | None) -> LabConfig | None:
+    if path is None:
+        return None
+    try:
+        return load_lab_config(path)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+
+
+def bus_config(prefix: str, connect: list[str] | None, listen: list[str] | None, router: str | None = None):
+    """A peer BusConfig joining `router` (or the given endpoints), validated with a one-line error."""
+    from maru_fleet.bus import BusConfig
+
+    try:
+        base = BusConfig(prefix=prefix, connect=(router,) if router else None)
+        return base.with_endpoints(connect=connect, listen=listen)
+    except ValueError as error:
+        errors = getattr(error, "errors", None)
+        raise fail(errors()[0]["msg"] if callable(errors) else str(error)) from None
+
+
+def free_loopback_endpoint() -> str:
+    """A router endpoint on a free loopback port, so a demo never collides with a running lab."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so loops end and every robot gets its zero command."""
+    stop = threading.Event()
+
+    def handler(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop

@@ -1,0 +1,169 @@
+"""The decision of one agent, without the bus: snapshot + own goal -> wheel bytes and a plan.
+
+Kept pure so the stop rules (e-stop, stale data, lost or tipped, no goal, at goal) are tested
+directly, and the process in `maru_fleet.agent` is only timing and messaging around it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from calibration.wheels import WheelModel
+from maru_fleet.messages import FleetSnapshot, Goal, Plan, RobotState, WheelCommand
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+
+if TYPE_CHECKING:
+    from maru_fleet.navigation.navigator import Decision, Navigator
+
+Reason = Literal["driving", "estop", "no-goal", "no-data", "stale", "lost", "tipped", "at-goal"]
+
+
+def snapshot_batches(
+    snapshot: FleetSnapshot, me: RobotState, goal: tuple[float, float], max_neighbours: int
+) -> tuple[EgoBatch, NeighbourBatch]:
+    """B = 1 batches from a snapshot: every other robot not lost, nearest first, padded to M."""
+    others = [r for r in snapshot.robots if r.robot_id != me.robot_id and not r.lost]
+    others.sort(key=lambda r: (r.x - me.x) ** 2 + (r.y - me.y) ** 2)
+    others = others[:max_neighbours]
+    m = max(max_neighbours, 1)
+    nb = NeighbourBatch.empty(1, m)
+    if others:
+        k = len(others)
+        rows = np.array([(r.x, r.y, r.vx, r.vy, r.radius, r.robot_id) for r in others])
+        nb.pos[0, :k] = rows[:, 0:2]
+        nb.vel[0, :k] = rows[:, 2:4]
+        nb.radius[0, :k] = rows[:, 4]
+        nb.valid[0, :k] = True
+        nb.ids[0, :k] = rows[:, 5].astype(np.int64)
+    ego = EgoBatch(
+        pos=np.array([[me.x, me.y]]),
+        vel=np.array([[me.vx, me.vy]]),
+        heading=np.array([me.heading]),
+        radius=np.array([me.radius]),
+        goal=np.array([goal], dtype=np.float64),
+    )
+    return ego, nb
+
+
+class TimedPlanner:
+    """Wraps a planner to measure its share of a decision step, so Plan reports both parts."""
+
+    def __init__(self, planner: object) -> None:
+        self.planner = planner
+        self.trained = bool(getattr(planner, "trained", False))
+        self.spent_ms = 0.0
+
+    def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        started = time.perf_counter()
+        try:
+            return self.planner.plan(obs)
+        finally:
+            self.spent_ms += (time.perf_counter() - started) * 1e3
+
+    def take_ms(self) -> float:
+        spent, self.spent_ms = self.spent_ms, 0.0
+        return spent
+
+
+@dataclass
+class Outcome:
+    """What one control period produced: the wheel bytes, why, and the plan to publish."""
+
+    reason: Reason
+    wheels: WheelCommand
+    plan: Plan | None = None
+    data_age: float = float("inf")
+
+
+@dataclass
+class AgentCore:
+    """One robot's agent state across control periods: goal, episode, sequence numbers."""
+
+    robot_id: int
+    navigator: Navigator
+    method_label: str
+    wheels: WheelModel
+    stale_after: float = 0.3
+    goal_tolerance: float = 0.30
+    max_neighbours: int | None = None
+    timed_planner: TimedPlanner | None = None
+    seed: int = 0
+    goal: Goal | None = None
+    seq: int = 0
+    step_count: int = 0
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng([self.seed, self.robot_id])
+
+    def set_goal(self, goal: Goal) -> bool:
+        """Take a goal; a new episode id resets the navigator (fresh planner offset). True if new."""
+        new_episode = self.goal is None or goal.episode_id != self.goal.episode_id
+        if new_episode:
+            self.navigator.reset(1, self.rng)
+            self.step_count = 0
+        self.goal = goal
+        return new_episode
+
+    def _wheels(self, right: int, left: int, now: float) -> WheelCommand:
+        command = WheelCommand(robot_id=self.robot_id, right=right, left=left, seq=self.seq, t=now)
+        self.seq += 1
+        return command
+
+    def stop(self, reason: Reason, now: float, data_age: float = float("inf")) -> Outcome:
+        return Outcome(reason, self._wheels(0, 0, now), data_age=data_age)
+
+    def decide(self, snapshot: FleetSnapshot | None, now: float, estopped: bool) -> Outcome:
+        """One control period at fleet time `now`."""
+        if estopped:
+            return self.stop("estop", now)
+        if snapshot is None:
+            return self.stop("no-data", now)
+        me = next((r for r in snapshot.robots if r.robot_id == self.robot_id), None)
+        if me is None:
+            return self.stop("no-data", now)
+        age = max(0.0, now - snapshot.t) + me.age
+        if age > self.stale_after:
+            return self.stop("stale", now, age)
+        if me.lost:
+            return self.stop("lost", now, age)
+        if me.tipped:
+            return self.stop("tipped", now, age)
+        if self.goal is None:
+            return self.stop("no-goal", now, age)
+        if np.hypot(me.x - self.goal.x, me.y - self.goal.y) < self.goal_tolerance:
+            return self.stop("at-goal", now, age)
+        m = self.max_neighbours if self.max_neighbours is not None else max(len(snapshot.robots) - 1, 1)
+        ego, nb = snapshot_batches(snapshot, me, (self.goal.x, self.goal.y), m)
+        started = time.perf_counter()
+        decision = self.navigator.step(ego, nb)
+        elapsed_ms = (time.perf_counter() - started) * 1e3
+        v, psi = (float(c) for c in decision.controls[0])
+        right, left = self.wheels.to_bytes(np.array([v]), np.array([psi]))
+        plan = self._plan(decision, nb, now, (v, psi), elapsed_ms)
+        self.step_count += 1
+        return Outcome("driving", self._wheels(int(right[0]), int(left[0]), now), plan, age)
+
+    def _plan(self, decision: Decision, nb: NeighbourBatch, now: float, control: tuple[float, float], ms: float) -> Plan:
+        order = decision.order[0] if decision.order is not None else np.arange(nb.max_neighbours)
+        valid = nb.valid[0, order]
+        neighbours = [int(i) for i in nb.ids[0, order][valid]]
+        targets = [] if decision.targets is None else [float(x) for x in decision.targets[0][valid]]
+        weights = [] if decision.alphas is None else [float(x) for x in decision.alphas[0][valid]]
+        planner_ms = self.timed_planner.take_ms() if self.timed_planner is not None else 0.0
+        return Plan(
+            robot_id=self.robot_id,
+            t=now,
+            step=self.step_count,
+            method=self.method_label,
+            neighbours=neighbours,
+            targets=targets,
+            weights=weights,
+            control=control,
+            controller_ms=max(ms - planner_ms, 0.0),
+            planner_ms=planner_ms,
+        )

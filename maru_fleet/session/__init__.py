@@ -1,0 +1,1 @@
+"""Session core: publish goals, watch the fleet live, judge episodes, chain them into sessions."""

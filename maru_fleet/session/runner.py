@@ -1,0 +1,142 @@
+"""Episode runner over the bus: publish each robot's private goal, judge the fleet live.
+
+Goals are re-sent every second so that an agent restarted mid-episode gets its goal back
+without the runner knowing it died. A continuous session chains episodes: the goals of one are
+where the next starts, so robots never need resetting.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from maru_fleet.messages import FleetSnapshot, Goal
+from maru_fleet.session.judge import EpisodeJudge, JudgeRules
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[EpisodeJudge, FleetSnapshot], None]
+
+
+class SessionError(RuntimeError):
+    """The session cannot go on (no snapshots, stopped by the operator); says what to check."""
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    goal_repeat: float = 1.0  # fleet seconds between re-sent goals
+    snapshot_timeout: float = 5.0  # wall seconds without a snapshot before giving up
+
+
+class SessionRunner:
+    """Runs episodes for a fixed set of robots; needs a Bus (publish, subscribe, keys)."""
+
+    def __init__(
+        self,
+        bus: object,
+        robot_ids: list[int],
+        rules: JudgeRules | None = None,
+        settings: RunnerSettings | None = None,
+        first_episode_id: int = 0,
+        stop: threading.Event | None = None,
+    ) -> None:
+        self.bus = bus
+        self.robot_ids = list(robot_ids)
+        self.rules = rules or JudgeRules()
+        self.settings = settings or RunnerSettings()
+        self._next_id = first_episode_id
+        self._cond = threading.Condition()
+        self._snapshot: FleetSnapshot | None = None
+        self._stop = stop or threading.Event()
+        self._subscription = bus.subscribe(bus.keys.fleet_states, FleetSnapshot, self._on_snapshot)
+
+    def _on_snapshot(self, snapshot: FleetSnapshot, _key: str) -> None:
+        with self._cond:
+            if self._snapshot is None or snapshot.seq != self._snapshot.seq or snapshot.t > self._snapshot.t:
+                self._snapshot = snapshot
+                self._cond.notify_all()
+
+    def stop(self) -> None:
+        """Ask a running episode to end (operator Ctrl-C); it raises SessionError."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def next_snapshot(self, after: FleetSnapshot | None, timeout: float | None = None) -> FleetSnapshot:
+        """Block until a snapshot newer than `after` arrives (default timeout: the settings')."""
+        timeout = self.settings.snapshot_timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self._snapshot is None or self._snapshot is after:
+                if self._stop.is_set():
+                    raise SessionError("session stopped by the operator")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise SessionError(
+                        f"no fleet snapshot for {timeout:.0f} s on "
+                        f"{self.bus.keys.fleet_states}: is the pose server running on this prefix?"
+                    )
+                self._cond.wait(min(remaining, 0.1))
+            return self._snapshot
+
+    def wait_for_fleet(self, timeout: float) -> FleetSnapshot:
+        """Wait until every robot of the session is in a snapshot and not lost."""
+        deadline = time.monotonic() + timeout
+        snapshot = None
+        while True:
+            snapshot = self.next_snapshot(snapshot, max(deadline - time.monotonic(), 0.1))
+            seen = {r.robot_id for r in snapshot.robots if not r.lost}
+            if seen.issuperset(self.robot_ids):
+                return snapshot
+            if time.monotonic() > deadline:
+                missing = sorted(set(self.robot_ids) - seen)
+                raise SessionError(f"robots {missing} never appeared in the fleet snapshot: is their driver up?")
+
+    def _send_goals(self, episode_id: int, goals: np.ndarray, t: float) -> None:
+        for rid, (x, y) in zip(self.robot_ids, goals):
+            goal = Goal(robot_id=rid, episode_id=episode_id, x=float(x), y=float(y), t=t)
+            self.bus.publish(self.bus.keys.goal(rid), goal)
+
+    def run_episode(self, goals: np.ndarray, rules: JudgeRules | None = None, on_progress: Progress | None = None) -> EpisodeJudge:
+        """Drive the robots to `goals` (N, 2), rows in robot_ids order, until a verdict."""
+        goals = np.asarray(goals, dtype=np.float64)
+        if goals.shape != (len(self.robot_ids), 2):
+            raise ValueError(f"goals {goals.shape} do not match {len(self.robot_ids)} robots")
+        episode_id = self._next_id
+        self._next_id += 1
+        judge = EpisodeJudge(episode_id, self.robot_ids, goals, rules or self.rules)
+        snapshot = self.next_snapshot(None)
+        self._send_goals(episode_id, goals, snapshot.t)
+        sent = snapshot.t
+        log.info("episode %d: goals sent to robots %s", episode_id, self.robot_ids)
+        while not judge.done:
+            snapshot = self.next_snapshot(snapshot)
+            judge.observe(snapshot)
+            if snapshot.t - sent >= self.settings.goal_repeat:
+                self._send_goals(episode_id, goals, snapshot.t)
+                sent = snapshot.t
+            if on_progress is not None:
+                on_progress(judge, snapshot)
+        log.info("episode %d: %s after %.1f s (min distance %.2f)", episode_id, judge.verdict, judge.elapsed, judge.min_distance)
+        return judge
+
+    def run_continuous(
+        self,
+        chain: np.ndarray,
+        on_progress: Progress | None = None,
+        on_episode: Callable[[int, EpisodeJudge], None] | None = None,
+    ) -> list[EpisodeJudge]:
+        """Episodes chain[1], chain[2], ...: each starts wherever the previous one stopped."""
+        chain = np.asarray(chain, dtype=np.float64)
+        results = []
+        for k in range(1, chain.shape[0]):
+            judge = self.run_episode(chain[k], on_progress=on_progress)
+            results.append(judge)
+            if on_episode is not None:
+                on_episode(k - 1, judge)
+        return results

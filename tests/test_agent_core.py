@@ -1,0 +1,78 @@
+"""Agent decision without the bus: snapshot conversion, stop rules, labelled methods."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from maru_fleet.agent import AgentError, AgentSettings, build_core
+from maru_fleet.agent_core import snapshot_batches
+from maru_fleet.messages import FleetSnapshot, Goal, RobotState
+
+
+def robot(rid: int, x: float, y: float, age: float = 0.0, lost: bool = False, tipped: bool = False, heading: float = 0.0) -> RobotState:
+    return RobotState(robot_id=rid, x=x, y=y, vx=0.1 * rid, vy=0.0, heading=heading, radius=0.2,
+                      age=age, lost=lost, tipped=tipped)
+
+
+def fleet(t: float, *robots: RobotState) -> FleetSnapshot:
+    return FleetSnapshot(t=t, seq=0, robots=list(robots))
+
+
+def test_snapshot_batches_nearest_first_without_lost_robots() -> None:
+    me = robot(2, 0.0, 0.0)
+    snap = fleet(0.0, robot(1, 3.0, 0.0), me, robot(3, 1.0, 0.0), robot(4, 0.5, 0.0, lost=True))
+    ego, nb = snapshot_batches(snap, me, (1.0, 1.0), max_neighbours=4)
+    assert ego.pos.shape == (1, 2) and ego.goal.tolist() == [[1.0, 1.0]]
+    assert nb.ids[0].tolist() == [3, 1, -1, -1]
+    assert nb.valid[0].tolist() == [True, True, False, False]
+    assert nb.vel[0, 0].tolist() == pytest.approx([0.3, 0.0])
+
+
+def test_stop_rules_and_driving() -> None:
+    core = build_core(AgentSettings(robot_id=1, method="vanilla", fleet_size=3))
+    assert core.method_label == "vanilla"
+    here = fleet(10.0, robot(1, 0.0, 0.0), robot(2, 0.0, 1.5))
+    assert core.decide(here, 10.0, estopped=False).reason == "no-goal"
+    core.set_goal(Goal(robot_id=1, episode_id=0, x=1.5, y=0.0, t=10.0))
+    driving = core.decide(here, 10.02, estopped=False)
+    assert driving.reason == "driving"
+    assert driving.wheels.right > 0 and driving.wheels.left > 0  # heading at the goal: forward
+    assert driving.plan is not None and driving.plan.method == "vanilla" and driving.plan.neighbours == [2]
+    assert driving.wheels.seq == core.seq - 1 > 1_000_000  # counts up across restarts
+    stops = {
+        "estop": core.decide(here, 10.0, estopped=True),
+        "no-data": core.decide(None, 10.0, estopped=False),
+        "stale": core.decide(here, 10.5, estopped=False),
+        "lost": core.decide(fleet(10.0, robot(1, 0.0, 0.0, lost=True)), 10.0, False),
+        "tipped": core.decide(fleet(10.0, robot(1, 0.0, 0.0, tipped=True)), 10.0, False),
+        "at-goal": core.decide(fleet(10.0, robot(1, 1.4, 0.1)), 10.0, False),
+    }
+    for reason, outcome in stops.items():
+        assert outcome.reason == reason
+        assert (outcome.wheels.right, outcome.wheels.left) == (0, 0)
+    turning = core.decide(fleet(10.0, robot(1, 0.0, 0.0, heading=np.pi / 2)), 10.0, False)
+    assert turning.wheels.right < turning.wheels.left  # goal to its right: turn clockwise
+
+
+def test_wnum_without_weights_needs_allow_untrained() -> None:
+    with pytest.raises(AgentError, match="trained planner"):
+        build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3))
+    core = build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, allow_untrained=True))
+    assert "UNTRAINED" in core.method_label
+    core.set_goal(Goal(robot_id=1, episode_id=0, x=1.5, y=0.0, t=0.0))
+    out = core.decide(fleet(0.0, robot(1, 0.0, 0.0), robot(2, 0.7, 0.1)), 0.0, False)
+    assert "UNTRAINED" in out.plan.method and len(out.plan.targets) == 1
+
+
+def test_agent_never_imports_torch() -> None:
+    code = (
+        "import sys; from maru_fleet.agent import AgentSettings, build_core; "
+        "build_core(AgentSettings(robot_id=1, method='wnum', fleet_size=3, allow_untrained=True)); "
+        "build_core(AgentSettings(robot_id=1, fleet_size=3)); "
+        "import maru_fleet.agent; assert 'torch' not in sys.modules, 'torch imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
