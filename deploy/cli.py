@@ -22,6 +22,7 @@ app = typer.Typer(
 COMMAND_MODULES = (
     "deploy.commands.protocol_cmd",
     "deploy.commands.eval_cmd",
+    "deploy.commands.tune_cmd",
     "deploy.commands.demo_cmd",
     "deploy.commands.driver_cmd",
     "deploy.commands.record_cmd",

@@ -20,6 +20,7 @@ import yaml
 
 from deploy.launcher import ChildSpec, Supervisor, command_argv
 from maru_fleet.config import LabConfig
+from maru_fleet.estop import estop_key_for
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +94,7 @@ class Fleet:
     def _publish_estop(self, active: bool, reason: str) -> None:
         from maru_fleet.messages import EStop
 
-        self.bus.publish(self.bus.keys.estop, EStop(active=active, source="launcher", reason=reason, t=self.clock.now()))
+        self.bus.publish(estop_key_for(active, self.bus.keys), EStop(active=active, source="launcher", reason=reason, t=self.clock.now()))
 
     def estop(self, active: bool = True, reason: str = "operator") -> None:
         """Stop (or release) every robot at once."""

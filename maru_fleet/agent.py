@@ -18,6 +18,7 @@ import numpy as np
 from calibration.wheels import DEFAULT_WHEELS, WheelModel
 from maru_fleet.agent_core import AgentCore, Outcome, TimedPlanner
 from maru_fleet.clock import FleetClock
+from maru_fleet.estop import estop_request
 from maru_fleet.messages import EStop, FleetSnapshot, Goal, Plan, WheelCommand
 
 log = logging.getLogger(__name__)
@@ -129,7 +130,7 @@ class Agent:
         self._plans = bus.publisher(keys.plan(rid), Plan)
         self._snapshot = bus.latest(keys.fleet_states, FleetSnapshot)
         bus.subscribe(keys.goal(rid), Goal, self._on_goal)
-        bus.subscribe(keys.estop, EStop, self._on_estop)
+        bus.subscribe(keys.estop_any, EStop, self._on_estop)
         bus.liveliness_token("agent", rid)
 
     def _on_goal(self, goal: Goal, _key: str) -> None:
@@ -137,7 +138,11 @@ class Agent:
             if self.core.set_goal(goal):
                 log.info("robot %d: episode %d, goal (%.2f, %.2f)", goal.robot_id, goal.episode_id, goal.x, goal.y)
 
-    def _on_estop(self, estop: EStop, _key: str) -> None:
+    def _on_estop(self, estop: EStop, key: str) -> None:
+        request = estop_request(estop, key, self.bus.keys)
+        if request is None:
+            return
+        estop = estop.model_copy(update={"active": request})
         with self._lock:
             changed = estop.active != self._estopped
             self._estopped = estop.active

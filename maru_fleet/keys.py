@@ -48,6 +48,11 @@ class Keys:
         return f"{self.prefix}/fleet/estop/release"
 
     @property
+    def estop_any(self) -> str:
+        """Both e-stop keys, for the receivers (see maru_fleet.estop)."""
+        return f"{self.prefix}/fleet/estop/**"
+
+    @property
     def clock(self) -> str:
         return f"{self.prefix}/clock"
 

@@ -28,12 +28,10 @@ from maru_fleet.bus.security import (
     SecurityConfigError,
     TlsConfig,
     acl_policy,
-    estop_release_key,
-    estop_request,
-    estop_watch_key,
     load_security_config,
     secured,
 )
+from maru_fleet.estop import estop_request
 from maru_fleet.keys import Keys
 from maru_fleet.messages import EStop, Goal, WheelCommand
 
@@ -113,7 +111,7 @@ def fleet_process(out: Any, stop: Any, lab: Lab, port: int) -> None:
         bus.liveliness_token("agent", 1)
         wheels = bus.publisher(keys.wheels(1), WheelCommand)
         wait_until(lambda: wheels.has_subscribers, what="the driver's wheel subscription")
-        bus.publish(estop_release_key(keys), EStop(active=False, source="agents", t=0.0))
+        bus.publish(keys.estop_release, EStop(active=False, source="agents", t=0.0))
         seq = 0
         while not stop.is_set():
             wheels.put(WheelCommand(robot_id=1, right=10, left=10, seq=seq, t=time.time()))
@@ -130,7 +128,7 @@ def operator_process(out: Any, stop: Any, lab: Lab, port: int) -> None:
         for i in range(5):
             wheels.put(WheelCommand(robot_id=1, right=127, left=127, seq=OPERATOR_SEQ + i, t=0.0))
         bus.publish(keys.goal(1), Goal(robot_id=1, episode_id=9, x=9.0, y=9.0, t=0.0))
-        bus.publish(estop_release_key(keys), EStop(active=False, source="operator", t=0.0))
+        bus.publish(keys.estop_release, EStop(active=False, source="operator", t=0.0))
         bus.publish(keys.estop, EStop(active=False, source="operator", reason="sneaky", t=0.0))
         bus.publish(keys.estop, EStop(active=True, source="operator", reason="hand in arena", t=0.0))
         out.put("sent")
@@ -149,7 +147,7 @@ class Driver:
         self.alive: list[str] = []
         self.bus.subscribe(keys.wheels("*"), WheelCommand, lambda m, _k: self.wheels.append(m))
         self.bus.subscribe(keys.goal("*"), Goal, lambda m, _k: self.goals.append(m))
-        self.bus.subscribe(estop_watch_key(keys), EStop, lambda m, k: self.estops.append((k, m)))
+        self.bus.subscribe(keys.estop_any, EStop, lambda m, k: self.estops.append((k, m)))
         self.bus.watch_liveliness(keys.alive("*", "*"), lambda k, up: up and self.alive.append(k))
 
     def stopped_by(self, source: str) -> bool:
@@ -172,10 +170,10 @@ def check_roles(lab: Lab, port: int) -> None:
         assert all(m.right == 10 for m in driver.wheels)
         assert driver.goals == []
         requests = [(k, m.source, estop_request(m, k, keys)) for k, m in driver.estops]
-        assert (estop_release_key(keys), "agents", False) in requests
+        assert (keys.estop_release, "agents", False) in requests
         assert (keys.estop, "operator", True) in requests
         assert (keys.estop, "operator", None) in requests, "the open-key release arrives, refused"
-        assert all(not (k == estop_release_key(keys) and s == "operator") for k, s, _ in requests)
+        assert all(not (k == keys.estop_release and s == "operator") for k, s, _ in requests)
         assert driver.alive == [keys.alive("agent", 1)]
     finally:
         driver.bus.close()
@@ -228,11 +226,11 @@ def test_estop_release_counts_only_on_the_release_key() -> None:
     stop, release = EStop(active=True, source="x", t=0.0), EStop(active=False, source="x", t=0.0)
     assert estop_request(stop, keys.estop, keys) is True
     assert estop_request(release, keys.estop, keys) is None
-    assert estop_request(release, estop_release_key(keys), keys) is False
-    assert estop_request(stop, estop_release_key(keys), keys) is True
+    assert estop_request(release, keys.estop_release, keys) is False
+    assert estop_request(stop, keys.estop_release, keys) is True
     assert estop_request(stop, keys.wheels(1), keys) is None
-    assert zenoh.KeyExpr(estop_watch_key(keys)).includes(zenoh.KeyExpr(keys.estop))
-    assert zenoh.KeyExpr(estop_watch_key(keys)).includes(zenoh.KeyExpr(estop_release_key(keys)))
+    assert zenoh.KeyExpr(keys.estop_any).includes(zenoh.KeyExpr(keys.estop))
+    assert zenoh.KeyExpr(keys.estop_any).includes(zenoh.KeyExpr(keys.estop_release))
 
 
 def test_operators_may_put_only_the_open_estop_key(tmp_path: Path) -> None:

@@ -111,7 +111,7 @@ def test_estop_stops_every_robot_and_shutdown_stops_them_again(cradles) -> None:
             wait_for(lambda: driver.gate.rejected["estop"] == 1, what="command refused under e-stop")
             assert all((w.right, w.left) == (0, 0) for w in wheel_packets(cradles[1])[mark1:])
             assert {w.robot_id for w in wheel_packets(cradles[0])[mark0:]} == {1, 2}
-            test_bus.publish(test_bus.keys.estop, EStop(active=False, source="test", t=clock.now()))
+            test_bus.publish(test_bus.keys.estop_release, EStop(active=False, source="test", t=clock.now()))
             wait_for(lambda: not driver.gate.estopped, what="release")
             test_bus.publish(test_bus.keys.wheels(5), WheelCommand(robot_id=5, right=12, left=12, seq=2, t=clock.now()))
             wait_for(lambda: (12, 12) in wheels_of(cradles[1], 5), what="driving after release")

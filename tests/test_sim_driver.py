@@ -134,7 +134,7 @@ def test_watchdog_estop_and_teleport_through_the_bus() -> None:
             drive(test_bus, clock, 1, 20, 20, stop)
             clock.sleep(0.5)
             assert latest.get().robots[0].v == 0.0 and latest.get().robots[0].x == pytest.approx(stopped_x)
-            test_bus.publish(test_bus.keys.estop, EStop(active=False, source="test", t=clock.now()))
+            test_bus.publish(test_bus.keys.estop_release, EStop(active=False, source="test", t=clock.now()))
             wait_for(lambda: latest.get().robots[0].v > 0, 10, "driving again after release")
             stop.set()
             test_bus.publish(teleport_key(test_bus.keys), SimTeleport(poses=[SimPose(robot_id=1, x=-2.0, y=1.0, heading=1.0)], t=clock.now()))

@@ -12,8 +12,8 @@ roles of the lab, filters what each identity may publish:
 Every other process joins as a *client* of that router: clients listen nowhere and never link
 to each other, so no message can go around the router's checks (a peer would link directly to
 other peers, past them). Zenoh's access control sees keys, not payloads, so it cannot tell a stop
-from a release on one key: a release counts only on `estop_release_key()`, which operators may
-not publish on, and receivers call `estop_request()` to refuse a release on the open key.
+from a release on one key: a release counts only on `Keys.estop_release`, which operators may
+not publish on, and receivers call `maru_fleet.estop.estop_request()` to refuse a release on the open key.
 """
 
 from __future__ import annotations
@@ -39,7 +39,6 @@ from pydantic import (
 
 from maru_fleet.bus.config import BusConfig
 from maru_fleet.keys import Keys
-from maru_fleet.messages import EStop
 
 log = logging.getLogger(__name__)
 
@@ -61,36 +60,6 @@ _WATCH_MESSAGES = ("declare_subscriber", "declare_liveliness_subscriber", "livel
 
 class SecurityConfigError(ValueError):
     """A security configuration that cannot be used; the message names the file and the field."""
-
-
-def estop_release_key(keys: Keys) -> str:
-    """The key only fleet identities may publish on: the one place an e-stop release counts."""
-    return keys.estop_release
-
-
-def estop_watch_key(keys: Keys) -> str:
-    """One subscription that hears both the open e-stop key and the release key."""
-    return f"{keys.estop}/**"
-
-
-def estop_request(estop: EStop, key: str, keys: Keys) -> bool | None:
-    """What an e-stop message asks of a receiver: True stop, False release, None ignore it.
-
-    A stop counts wherever it comes from; a release only on the release key, because anyone
-    allowed to stop may publish on the open key. Drivers and agents call this on every EStop.
-    """
-    if key == keys.estop:
-        if estop.active:
-            return True
-        log.warning(
-            "ignored an e-stop release from %r on %s: releases count only on %s",
-            estop.source, key, estop_release_key(keys),
-        )
-        return None
-    if key == estop_release_key(keys):
-        return estop.active
-    log.warning("ignored an e-stop message on unexpected key %s", key)
-    return None
 
 
 def _check_identity(name: str) -> str:

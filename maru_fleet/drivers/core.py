@@ -15,6 +15,7 @@ from collections.abc import Callable
 from maru_fleet.bus import Bus, Subscription
 from maru_fleet.clock import FleetClock
 from maru_fleet.drivers.gate import CommandGate, Wheels
+from maru_fleet.estop import estop_request
 from maru_fleet.messages import EStop, WheelCommand
 
 log = logging.getLogger(__name__)
@@ -46,7 +47,7 @@ class DriverCore:
     def subscribe(self) -> None:
         keys = self.bus.keys
         self._subscriptions.append(self.bus.subscribe(keys.wheels("*"), WheelCommand, self._on_wheels))
-        self._subscriptions.append(self.bus.subscribe(keys.estop, EStop, self._on_estop))
+        self._subscriptions.append(self.bus.subscribe(keys.estop_any, EStop, self._on_estop))
 
     def poll(self, now: float) -> None:
         """Send the stops owed at `now` (watchdog, e-stop resends)."""
@@ -87,8 +88,11 @@ class DriverCore:
         if wheels is not None:
             self._write(wheels)
 
-    def _on_estop(self, msg: EStop, _key: str) -> None:
-        for wheels in self.gate.estop(msg, self.clock.now()):
+    def _on_estop(self, msg: EStop, key: str) -> None:
+        request = estop_request(msg, key, self.bus.keys)
+        if request is None:
+            return
+        for wheels in self.gate.estop(msg.model_copy(update={"active": request}), self.clock.now()):
             self._write(wheels)
 
     def _run_timer(self) -> None:

@@ -278,9 +278,11 @@ class SerialDriver:
         if any(p.connected and p.served is None for p in self.ports):
             return  # another cradle may still name them
         served_by = "; ".join(f"{p.path} serves {list(p.served) if p.served is not None else 'unknown (down)'}" for p in self.ports)
-        for robot_id in sorted(self.missing - self._reported_missing):
+        with self._lock:  # both cradles' reader threads may answer at once: report each robot once
+            newly_missing = sorted(self.missing - self._reported_missing)
+            self._reported_missing = set(self.missing)
+        for robot_id in newly_missing:
             log.error(
                 "robot %d is not served by any cradle (%s): add it to its cradle's target ids "
                 "(SET_TARGET_IDS) or fix the robot list; the other robots run", robot_id, served_by,
             )
-        self._reported_missing = set(self.missing)
