@@ -2,8 +2,103 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+from typing import NoReturn, Optional
+
 import typer
 
 
+def _fail(message: str) -> NoReturn:
+    typer.echo(f"maru eval: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
 def register(app: typer.Typer) -> None:
-    return None
+    @app.command("eval")
+    def eval_command(
+        method: str = typer.Option(..., help="vanilla, tmpc, wnum or orca"),
+        kinematics: str = typer.Option("holonomic", help="holonomic or diff-drive"),
+        instances: str = typer.Option(
+            ..., help="PATH.npy (pairs (E,2,N,2) or chain (K+1,N,2)), random:K, crossing:K or alternating:K"
+        ),
+        robots: Optional[int] = typer.Option(None, help="N; must match a file, default 7 when generating"),
+        episodes: Optional[int] = typer.Option(None, help="evaluate only the first K episodes"),
+        seed: int = typer.Option(0, help="seed of generated instances and planner offsets"),
+        json_out: Optional[Path] = typer.Option(None, "--json", help="write per-episode results here"),
+        plot: Optional[Path] = typer.Option(None, help="draw one episode's trajectories to this PNG"),
+        plot_episode: int = typer.Option(0, help="which episode --plot draws"),
+        allow_untrained: bool = typer.Option(
+            False, help="run wnum with an untrained planner when none is shipped (labelled UNTRAINED)"
+        ),
+        physical_collision: bool = typer.Option(
+            False, help="diff-drive: judge collisions at the physical 0.30, not the coded 0.40"
+        ),
+    ) -> None:
+        """Evaluate a method on instance files or generated instances; print a summary table."""
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+        from rich.table import Table
+
+        from sim.evaluate import KINEMATICS, METHODS, EvaluationError, episode_trajectory, evaluate
+        from sim.instances import InstanceError, parse_spec
+        from sim.judge import JudgeSettings
+
+        if method not in METHODS:
+            _fail(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
+        if kinematics not in KINEMATICS:
+            _fail(f"unknown kinematics {kinematics!r}: use one of {', '.join(KINEMATICS)}")
+        try:
+            inst = parse_spec(instances, kinematics, robots=robots, episodes=episodes, seed=seed)
+        except InstanceError as exc:
+            _fail(str(exc))
+        if plot is not None and not 0 <= plot_episode < inst.episodes:
+            _fail(f"--plot-episode {plot_episode} is out of range: {inst.episodes} episodes")
+
+        judge = JudgeSettings.for_kinematics(kinematics, physical_collision=physical_collision)
+        err = Console(stderr=True)
+        try:
+            with Progress(
+                "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                TimeElapsedColumn(), console=err, transient=True,
+            ) as bar:
+                task = bar.add_task(f"{method} {kinematics} N={inst.robots}", total=inst.episodes)
+                report = evaluate(
+                    method, kinematics, inst, seed=seed, judge=judge, allow_untrained=allow_untrained,
+                    progress=lambda k: bar.advance(task, k),
+                )
+        except EvaluationError as exc:
+            _fail(str(exc))
+
+        s = report.summary
+        label = method if report.setup.planner != "untrained" else f"{method} (UNTRAINED planner)"
+        table = Table(title=f"maru eval: {label}, {kinematics}, N = {inst.robots}, {inst.source}")
+        for col in ("episodes", "success", "collision", "timeout", "extra time (all)", "extra time (success)"):
+            table.add_column(col, justify="right")
+        table.add_row(
+            str(s.episodes),
+            f"{100 * s.success_rate:.1f}%",
+            f"{100 * s.collision_rate:.1f}%",
+            f"{100 * s.timeout_rate:.1f}%",
+            f"{s.mean_extra_time:.2f} s",
+            "-" if s.mean_extra_time_success is None else f"{s.mean_extra_time_success:.2f} s",
+        )
+        console = Console()
+        console.print(table)
+        console.print(f"weights: {report.setup.weights_source}")
+        if report.setup.planner is not None:
+            shown = "UNTRAINED" if report.setup.planner == "untrained" else report.setup.planner
+            console.print(f"planner: {shown} ({report.setup.planner_source})")
+
+        if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(json.dumps(report.to_json(), indent=1) + "\n")
+            console.print(f"results written to {json_out}")
+        if plot is not None:
+            from sim.plot import plot_episode as draw_episode
+
+            traj, goals, end = episode_trajectory(report, plot_episode)
+            outcome = report.episodes[plot_episode].outcome
+            title = f"{label} {kinematics} N={inst.robots}, episode {plot_episode}: {outcome} at {report.episodes[plot_episode].time:.1f} s"
+            draw_episode(traj, goals, judge.collision_distance / 2, plot, title, end_step=end, dt=judge.dt)
+            console.print(f"trajectories drawn to {plot}")

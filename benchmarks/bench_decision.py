@@ -1,0 +1,162 @@
+"""Decision latency of ONE agent step (B = 1), vectorised Navigator vs a per-candidate loop.
+
+Prints median and p99 over a few thousand calls for vanilla, tmpc and wnum (untrained planner:
+the cost is the same as a trained one) at N = 9 holonomic and N = 7 diff-drive, and the same
+costs written as a straightforward Python loop over candidates (the baseline, kept only here),
+with the ratio. Target: under 0.5 ms median. The published implementation takes about 8-11 ms.
+
+    python3 benchmarks/bench_decision.py [--calls 3000]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core, as in an agent process
+
+import argparse
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from maru_fleet.navigation import costs
+from maru_fleet.navigation.controller import WINDING_NORM, OBSTACLE_NORM, goal_norm
+from maru_fleet.navigation.navigator import Navigator, make_navigator
+from maru_fleet.navigation.robots import RobotModel, robot_model
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
+
+SETTINGS = (("holonomic", 9, 2.0, 0.15), ("diff-drive", 7, 1.5, 0.20))
+METHODS = ("vanilla", "tmpc", "wnum")
+
+
+def scenes(kinematics: str, n: int, circle: float, radius: float, count: int, seed: int = 0):
+    """Random mid-episode states of one agent among n - 1 neighbours (B = 1)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        ang = rng.uniform(0, 2 * np.pi, n)
+        pos = 0.6 * circle * np.stack((np.cos(ang), np.sin(ang)), -1) + rng.uniform(-0.3, 0.3, (n, 2))
+        vel = rng.uniform(-0.5, 0.5, (n, 2))
+        heading = np.arctan2(vel[:, 1], vel[:, 0])
+        ego, nb = world_to_batches(pos[None], vel[None], heading[None], np.full((1, n), radius),
+                                   -pos[None] * circle / np.linalg.norm(pos, axis=-1, keepdims=True)[None])
+        out.append((ego.take([0]), nb.take([0])))
+    return out
+
+
+def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
+                  nb: NeighbourBatch, targets: np.ndarray | None, alphas: np.ndarray | None) -> int:
+    """The same costs, one candidate at a time, with a Python loop over the horizon for winding."""
+    cfg = nav.config
+    h, dt = cfg.horizon, cfg.dt
+    cands = model.candidates()
+    world = model.controls(ego, cands)[0]
+    valid = np.flatnonzero(nb.valid[0])
+    nb_pos, nb_vel = nb.pos[0, valid], nb.vel[0, valid]
+    steps = np.arange(1, h + 1)[:, None, None] * dt
+    nb_traj = nb_pos[None] + steps * nb_vel[None]  # (H, M, 2)
+    speed = np.linalg.norm(nb_vel, axis=-1)
+    theta = np.where(speed > 0, np.arctan2(nb_vel[:, 1], nb_vel[:, 0]), 0.0)
+    goal_c, obs_c, wind_c = [], [], []
+    for c in range(len(cands)):
+        traj = model.rollout(ego, cands[c:c + 1], h, dt)[0, 0]  # (H, 2)
+        d = np.linalg.norm(traj - ego.goal[0], axis=-1)
+        d0 = np.linalg.norm(ego.pos[0] - ego.goal[0])
+        diffs = np.diff(np.concatenate(([d0], d)))
+        if not np.all(diffs > 0):
+            i = int(np.argmin(d))
+            d[i:] = d[i]
+        goal_c.append(4.0 * d.sum())
+        dx = traj[:, None, 0] - nb_traj[..., 0]
+        dy = traj[:, None, 1] - nb_traj[..., 1]
+        along = dx * np.cos(theta) + dy * np.sin(theta)
+        side = -dx * np.sin(theta) + dy * np.cos(theta)
+        sig = np.where(along > 0, costs.SIGMA_AHEAD, costs.SIGMA_BEHIND)
+        a_d = np.exp(-(along**2 / (2 * sig**2) + side**2 / (2 * costs.SIGMA_SIDE**2)))
+        obs_c.append(a_d.mean(axis=1).sum() ** 2 if len(valid) else 0.0)
+        if method == "vanilla" or not len(valid):
+            wind_c.append(0.0)
+            continue
+        rel = np.concatenate(((nb_pos - ego.pos[0])[None], nb_traj - traj[:, None]), axis=0)
+        bearing = np.arctan2(rel[..., 1], rel[..., 0])
+        w = np.zeros(len(valid))
+        for k in range(h):
+            inc = bearing[k + 1] - bearing[k]
+            w += (inc + np.pi) % (2 * np.pi) - np.pi
+        w /= 2 * np.pi
+        if method == "tmpc":
+            wind_c.append(-np.mean(w**2))
+        else:
+            wind_c.append(np.mean(alphas[0, valid] * (w - targets[0, valid]) ** 2))
+    wts = cfg.weights
+    total = (wts.goal * goal_norm(h * dt) * (np.array(goal_c) - min(goal_c))
+             + wts.obstacle * OBSTACLE_NORM * np.array(obs_c)
+             + wts.winding * WINDING_NORM * np.array(wind_c))
+    return int(np.argmin(total)), world
+
+
+def measure(fn: Callable[[int], object], calls: int) -> np.ndarray:
+    for i in range(min(50, calls)):
+        fn(i)
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter()
+        fn(i)
+        times[i] = time.perf_counter() - t0
+    return times * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--calls", type=int, default=3000)
+    parser.add_argument("--loop-calls", type=int, default=100)
+    args = parser.parse_args()
+    logging.disable(logging.WARNING)  # the untrained-planner warning is reported in the table
+    load = os.getloadavg()[0]
+    print(f"decision latency, B = 1, one core; {args.calls} calls (loop baseline {args.loop_calls});"
+          f" load average {load:.1f} on {os.cpu_count()} cores (timings inflate under load)")
+    print(f"{'setting':<16}{'method':<9}{'median ms':>10}{'p99 ms':>9}{'min ms':>8}{'loop med ms':>13}"
+          f"{'ratio':>8}{'same choice':>13}")
+    for kinematics, n, circle, radius in SETTINGS:
+        model = robot_model(kinematics)
+        states = scenes(kinematics, n, circle, radius, 64)
+        for method in METHODS:
+            nav = make_navigator(method, kinematics, n, allow_untrained=True)
+            nav.reset(1, np.random.default_rng(0))
+            fast = measure(lambda i: nav.step(*states[i % len(states)]), args.calls)
+            agree = 0
+            check = make_navigator(method, kinematics, n, allow_untrained=True)
+            decisions = []
+            for ego, nb in states:
+                check.reset(1, np.random.default_rng(0))
+                d = check.step(ego, nb)
+                tgt = alp = None
+                if method == "wnum":
+                    tgt = np.empty_like(d.targets)
+                    alp = np.empty_like(d.alphas)
+                    tgt[0, d.order[0]] = d.targets[0]
+                    alp[0, d.order[0]] = d.alphas[0]
+                decisions.append((ego, nb, tgt, alp, d.controls[0]))
+
+            def loop_call(i: int) -> None:
+                ego, nb, tgt, alp, _ = decisions[i % len(decisions)]
+                loop_decision(model, method, nav, ego, nb, tgt, alp)
+
+            for ego, nb, tgt, alp, chosen in decisions:
+                best, world = loop_decision(model, method, nav, ego, nb, tgt, alp)
+                agree += bool(np.allclose(world[best], chosen))
+            slow = measure(loop_call, args.loop_calls)
+            label = f"{kinematics} N={n}"
+            name = nav.label.replace(" (UNTRAINED planner)", "*")
+            print(f"{label:<16}{name:<9}{np.median(fast):>10.3f}{np.percentile(fast, 99):>9.3f}"
+                  f"{fast.min():>8.3f}"
+                  f"{np.median(slow):>13.2f}{np.median(slow) / np.median(fast):>8.1f}"
+                  f"{agree:>9}/{len(decisions)}")
+    print("* wnum with an UNTRAINED planner (random weights): same cost as a trained one.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,58 @@
+"""`maru tune`: Optuna over the MPC goal and obstacle weights on generated instances."""
+
+from __future__ import annotations
+
+from typing import NoReturn
+
+import typer
+
+
+def _fail(message: str) -> NoReturn:
+    typer.echo(f"maru tune: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("tune")
+    def tune_command(
+        method: str = typer.Option(..., help="vanilla or tmpc"),
+        kinematics: str = typer.Option("holonomic", help="holonomic or diff-drive"),
+        robots: int = typer.Option(..., help="N, the agent count the weights are for"),
+        trials: int = typer.Option(30, help="Optuna trials"),
+        episodes: int = typer.Option(50, help="generated episodes per trial (half Random, half Crossing)"),
+        seed: int = typer.Option(0, help="sampler and instance seed"),
+        write: bool = typer.Option(True, help="write the best weights into weights.json"),
+    ) -> None:
+        """Tune Vanilla MPC or T-MPC weights for one setting; never uses the benchmark files."""
+        from pydantic import ValidationError
+        from rich.console import Console
+
+        from sim.tuning import TuningSettings, save, tune
+
+        if method not in ("vanilla", "tmpc"):
+            _fail(f"cannot tune {method!r}: use vanilla or tmpc (wnum uses vanilla's weights)")
+        try:
+            settings = TuningSettings(
+                method=method, kinematics=kinematics, robots=robots, trials=trials,
+                episodes=episodes, seed=seed,
+            )
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            _fail(f"--{first['loc'][0]}: {first['msg']}")
+        console = Console(stderr=True)
+        console.print(f"tuning {settings.describe()}")
+        best = [float("-inf")]
+
+        def show(number: int, value: float) -> None:
+            best[0] = max(best[0], value)
+            console.print(f"trial {number + 1}/{trials}: score {value:.3f} (best {best[0]:.3f})")
+
+        result = tune(settings, on_trial=show)
+        typer.echo(
+            f"best {method} {kinematics} N={robots}: goal {result.goal:.3f}, obstacle "
+            f"{result.obstacle:.3f}, success {100 * result.success_rate:.0f}%, extra time "
+            f"{result.mean_extra_time:.2f} s"
+        )
+        if write:
+            save(result)
+            typer.echo("written to maru_fleet/navigation/weights.json")

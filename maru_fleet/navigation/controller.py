@@ -1,0 +1,122 @@
+"""The sampling MPC Controller: evaluate every candidate for every ego at once, take the argmin.
+
+Weights in ``CostWeights`` are the raw (Optuna-tuned) values of the published code; the
+Controller applies its normalisations:
+goal / (2 / T)^2 (T the horizon in seconds, 1 s), obstacle / 0.5^2 (on the squared density, walls included),
+winding / (0.1 * deg2rad(350))^2. Each term is shifted so its best candidate scores 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from maru_fleet.navigation import costs
+from maru_fleet.navigation.prediction import ConstantVelocityPredictor, Predictor
+from maru_fleet.navigation.robots import RobotModel
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+
+MPC_MODES = ("vanilla", "tmpc", "wnum")
+OBSTACLE_NORM = 1.0 / 0.5**2
+WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
+
+
+def goal_norm(horizon_s: float) -> float:
+    """1 / (2 / T)^2 with T the horizon in seconds (the published code's normalisation)."""
+    return 1.0 / (2.0 / horizon_s) ** 2
+
+
+class CostWeights(BaseModel):
+    """Raw cost weights (before the Controller's normalisations)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    goal: float = Field(ge=0.0)
+    obstacle: float = Field(ge=0.0)
+    winding: float = Field(default=0.0, ge=0.0)
+    boundary: float = Field(default=1.0, ge=0.0)  # multiplies the wall density inside the square
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything one solve computed, for tests, plots and debugging."""
+
+    total: np.ndarray  # (B, C)
+    goal: np.ndarray  # (B, C) weighted and shifted
+    obstacle: np.ndarray  # (B, C)
+    winding: np.ndarray  # (B, C)
+    best: np.ndarray  # (B,) candidate index (first on ties)
+    controls: np.ndarray  # (B, 2)
+
+
+class Controller:
+    """MPC over the robot model's fixed candidate set; ``mode`` is vanilla, tmpc or wnum."""
+
+    def __init__(
+        self,
+        model: RobotModel,
+        weights: CostWeights,
+        mode: str = "vanilla",
+        horizon: int = 10,
+        dt: float = 0.1,
+        table: tuple[float, float, float, float] | None = None,
+        predictor: Predictor | None = None,
+    ) -> None:
+        if mode not in MPC_MODES:
+            raise ValueError(f"unknown MPC mode {mode!r}; use one of {', '.join(MPC_MODES)}")
+        self.model = model
+        self.weights = weights
+        self.mode = mode
+        self.horizon = horizon
+        self.dt = dt
+        self.table = table
+        self.predictor = predictor or ConstantVelocityPredictor()
+        self.candidates = model.candidates()
+        self._goal_w = weights.goal * goal_norm(horizon * dt)
+        self._obs_w = weights.obstacle * OBSTACLE_NORM
+        self._wind_w = weights.winding * WINDING_NORM
+
+    def evaluate(
+        self,
+        ego: EgoBatch,
+        nb: NeighbourBatch,
+        targets: np.ndarray | None = None,
+        alphas: np.ndarray | None = None,
+    ) -> Evaluation:
+        """All cost terms (B, C) and the chosen controls; targets/alphas are (B, M) per nb slot."""
+        traj = self.model.rollout(ego, self.candidates, self.horizon, self.dt)
+        nb_traj = self.predictor.predict(nb, self.horizon, self.dt)
+
+        goal = self._goal_w * costs.shift_to_best(costs.goal_cost(traj, ego.goal, ego.pos))
+        density = costs.obstacle_density(traj, nb_traj, nb.vel, nb.valid)
+        if self.table is not None and self.weights.boundary > 0.0:
+            density = density + self.weights.boundary * costs.boundary_density(traj, self.table)
+        obstacle = self._obs_w * costs.shift_to_best(density**2)
+
+        winding = np.zeros_like(goal)
+        if self.mode != "vanilla" and self._wind_w > 0.0 and nb.valid.any():
+            w = costs.predicted_windings(ego.pos, traj, nb.pos, nb_traj)
+            if self.mode == "tmpc":
+                raw = costs.tmpc_winding_cost(w, nb.valid)
+            else:
+                if targets is None or alphas is None:
+                    raise ValueError("wnum mode needs targets and alphas from a planner")
+                raw = costs.winding_cost(w, targets, alphas, nb.valid)
+            winding = self._wind_w * costs.shift_to_best(raw)
+
+        total = goal + obstacle + winding
+        best = total.argmin(axis=-1)
+        controls = self.model.controls(ego, self.candidates)[np.arange(ego.size), best]
+        return Evaluation(total, goal, obstacle, winding, best, np.array(controls))
+
+    def solve(
+        self,
+        ego: EgoBatch,
+        nb: NeighbourBatch,
+        targets: np.ndarray | None = None,
+        alphas: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Best control (B, 2) per ego: world-frame (ux, uy) holonomic, (v, psi) diff-drive."""
+        return self.evaluate(ego, nb, targets, alphas).controls

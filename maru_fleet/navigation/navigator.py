@@ -1,0 +1,263 @@
+"""THE decision step, shared by agent processes, batch evaluation and training.
+
+A Navigator decides for B egos at once: it refreshes each ego's winding plan every
+``plan_period`` steps at that ego's own offset (drawn in ``reset``; every ego also plans at the
+episode's first step), keeps the previous plan otherwise, matches the plan to the neighbours by
+their current distance order, runs the Controller and commands zero for egos at their goal.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from maru_fleet.navigation.controller import MPC_MODES, Controller, CostWeights
+from maru_fleet.navigation.planner import (
+    PlannerUnavailable,
+    encode_observation,
+    load_planner,
+    neighbour_order,
+    observation_size,
+    untrained_planner,
+)
+from maru_fleet.navigation.presets import default_weights
+from maru_fleet.navigation.robots import robot_model
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+
+log = logging.getLogger(__name__)
+
+METHODS = ("vanilla", "tmpc", "wnum", "orca")
+REAL_TABLE = (-4.0, 3.6, -2.6, 2.6)  # the lab table in simulator units: xmin, xmax, ymin, ymax
+GOAL_TOLERANCE = {"holonomic": 0.15, "diff-drive": 0.30}  # as the published evaluation
+
+
+class PlanSource(Protocol):
+    """Anything that turns observations into plans: the numpy Planner or a PPO actor."""
+
+    def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class NavConfig(BaseModel):
+    """Everything that defines how an agent navigates."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    method: Literal["vanilla", "tmpc", "wnum", "orca"]
+    kinematics: Literal["holonomic", "diff-drive"]
+    weights: CostWeights
+    goal_tolerance: float = Field(ge=0.0)
+    plan_period: int = Field(default=5, ge=1)
+    horizon: int = Field(default=10, ge=1)
+    dt: float = Field(default=0.1, gt=0.0)
+    table: tuple[float, float, float, float] | None = None
+
+
+@dataclass
+class Decision:
+    controls: np.ndarray  # (B, 2)
+    replanned: np.ndarray  # (B,) bool, planner ran this step
+    obs: np.ndarray | None  # (B, 5 + 7M) planner observation (wnum); NaN rows where not replanned
+    targets: np.ndarray | None  # (B, M) current targets, matched to neighbours in `order`
+    alphas: np.ndarray | None  # (B, M)
+    order: np.ndarray | None  # (B, M) neighbour slots nearest first
+
+
+class Navigator:
+    """Decides controls for a batch of egos; call ``reset`` at every new episode."""
+
+    def __init__(self, config: NavConfig, planner: PlanSource | None = None) -> None:
+        self.config = config
+        self.model = robot_model(config.kinematics)
+        self.planner = planner
+        self.controller: Controller | None = None
+        self._orca = None
+        if config.method in MPC_MODES:
+            self.controller = Controller(
+                self.model, config.weights, config.method, config.horizon, config.dt, config.table
+            )
+        else:
+            from maru_fleet.navigation.orca import OrcaPolicy
+
+            self._orca = OrcaPolicy(config.kinematics, config.dt)
+        if config.method == "wnum" and planner is None:
+            raise ValueError("method 'wnum' needs a planner; build it with make_navigator")
+        self._step = 0
+        self._offsets: np.ndarray | None = None
+        self._targets: np.ndarray | None = None
+        self._alphas: np.ndarray | None = None
+
+    @property
+    def planner_trained(self) -> bool | None:
+        """None without a planner, else whether it was trained (unknown objects count as trained)."""
+        if self.config.method != "wnum":
+            return None
+        return bool(getattr(self.planner, "trained", True))
+
+    @property
+    def label(self) -> str:
+        """Method name for reports; an untrained planner is always called out."""
+        if self.planner_trained is False:
+            return f"{self.config.method} (UNTRAINED planner)"
+        return self.config.method
+
+    @property
+    def offsets(self) -> np.ndarray | None:
+        return None if self._offsets is None else self._offsets.copy()
+
+    def reset(
+        self, batch_size: int, rng: np.random.Generator, offsets: np.ndarray | None = None
+    ) -> None:
+        """New episode: plan offsets per ego (drawn from rng unless given), plans cleared, step 0.
+
+        Passing ``offsets`` (B,) in [0, plan_period) lets a batch reproduce each episode's
+        schedule exactly as if it ran alone.
+        """
+        period = self.config.plan_period
+        if offsets is None:
+            offsets = rng.integers(0, period, size=batch_size)
+        offsets = np.asarray(offsets, dtype=np.int64)
+        if offsets.shape != (batch_size,) or offsets.min(initial=0) < 0 or offsets.max(initial=0) >= period:
+            raise ValueError(f"offsets must be {batch_size} integers in [0, {period})")
+        self._offsets = offsets.copy()
+        self._step = 0
+        self._targets = None
+        self._alphas = None
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the egos ``rows`` (bool mask or indices), e.g. when some episodes end."""
+        if self._offsets is None:
+            raise RuntimeError("Navigator.keep before reset: call reset(batch_size, rng) first")
+        self._offsets = self._offsets[rows]
+        if self._targets is not None and self._alphas is not None:
+            self._targets = self._targets[rows]
+            self._alphas = self._alphas[rows]
+
+    def _replan_mask(self) -> np.ndarray:
+        assert self._offsets is not None
+        if self._step == 0 or self._targets is None:
+            return np.ones(self._offsets.shape, dtype=bool)
+        return self._step % self.config.plan_period == self._offsets
+
+    def step(self, ego: EgoBatch, nb: NeighbourBatch) -> Decision:
+        """One decision for all B egos."""
+        if self._offsets is None:
+            raise RuntimeError("Navigator.step before reset: call reset(batch_size, rng) first")
+        b = ego.size
+        if b != self._offsets.shape[0]:
+            raise ValueError(f"batch of {b} egos, but the Navigator was reset for {self._offsets.shape[0]}")
+
+        replanned = np.zeros(b, dtype=bool)
+        obs = order = slot_targets = slot_alphas = None
+        if self.config.method == "wnum":
+            replanned = self._replan_mask()
+            obs, order = self._observe(ego, nb, replanned)
+            self._update_plan(obs, replanned, nb.max_neighbours)
+            rows = np.arange(b)[:, None]
+            slot_targets = np.empty_like(self._targets)
+            slot_alphas = np.empty_like(self._alphas)
+            slot_targets[rows, order] = self._targets
+            slot_alphas[rows, order] = self._alphas
+
+        to_goal = ego.goal - ego.pos
+        active = np.einsum("bi,bi->b", to_goal, to_goal) > self.config.goal_tolerance**2
+        controls = np.zeros((b, 2))
+        if active.all():
+            controls = self._decide(ego, nb, slot_targets, slot_alphas)
+        elif active.any():
+            idx = np.flatnonzero(active)
+            controls[idx] = self._decide(
+                ego.take(idx),
+                nb.take(idx),
+                None if slot_targets is None else slot_targets[idx],
+                None if slot_alphas is None else slot_alphas[idx],
+            )
+        self._step += 1
+        return Decision(
+            controls,
+            replanned,
+            obs,
+            None if self._targets is None else self._targets.copy(),
+            None if self._alphas is None else self._alphas.copy(),
+            order,
+        )
+
+    @staticmethod
+    def _observe(
+        ego: EgoBatch, nb: NeighbourBatch, replanned: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Observations for the egos that replan (NaN rows for the others), order for all."""
+        if replanned.all():
+            return encode_observation(ego, nb)
+        order = neighbour_order(ego, nb)
+        obs = np.full((ego.size, observation_size(nb.max_neighbours)), np.nan, dtype=np.float32)
+        if replanned.any():
+            idx = np.flatnonzero(replanned)
+            obs[idx] = encode_observation(ego.take(idx), nb.take(idx))[0]
+        return obs, order
+
+    def _update_plan(self, obs: np.ndarray, replanned: np.ndarray, m: int) -> None:
+        if self._targets is None or self._targets.shape != (obs.shape[0], m):
+            self._targets = np.zeros((obs.shape[0], m))
+            self._alphas = np.zeros((obs.shape[0], m))
+        if replanned.any():
+            assert self.planner is not None
+            targets, alphas = self.planner.plan(obs[replanned])
+            self._targets[replanned] = np.asarray(targets, dtype=float)
+            self._alphas[replanned] = np.asarray(alphas, dtype=float)
+
+    def _decide(
+        self,
+        ego: EgoBatch,
+        nb: NeighbourBatch,
+        targets: np.ndarray | None,
+        alphas: np.ndarray | None,
+    ) -> np.ndarray:
+        if self.controller is not None:
+            return self.controller.solve(ego, nb, targets, alphas)
+        assert self._orca is not None
+        return self._orca.decide(ego, nb)
+
+
+def make_navigator(
+    method: str,
+    kinematics: str,
+    n_agents: int,
+    planner: PlanSource | None = None,
+    allow_untrained: bool = False,
+    **overrides: object,
+) -> Navigator:
+    """A Navigator with the preset weights and tolerances; ``overrides`` replace NavConfig fields.
+
+    For "wnum" without a planner, the shipped trained Planner is loaded; if none exists this
+    raises PlannerUnavailable unless ``allow_untrained`` (then a random, labelled one is used).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+    robot_model(kinematics)
+    fields: dict[str, object] = {
+        "method": method,
+        "kinematics": kinematics,
+        "goal_tolerance": GOAL_TOLERANCE[kinematics],
+    }
+    fields.update(overrides)
+    if "weights" not in fields:
+        fields["weights"] = default_weights(method, kinematics, n_agents)
+    config = NavConfig(**fields)
+    if method == "wnum":
+        if planner is None:
+            try:
+                planner = load_planner(kinematics, n_agents)
+            except PlannerUnavailable:
+                if not allow_untrained:
+                    raise
+                log.warning("no trained planner for %s N=%d: using an UNTRAINED one", kinematics, n_agents)
+                planner = untrained_planner(kinematics, n_agents)
+        elif getattr(planner, "trained", True) is False and not allow_untrained:
+            raise PlannerUnavailable(
+                "the given planner is untrained; train one with `maru train` or pass --allow-untrained"
+            )
+    return Navigator(config, planner if method == "wnum" else None)

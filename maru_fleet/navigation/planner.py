@@ -1,0 +1,225 @@
+"""The learned Planner: observation encoding, numpy inference, weight files.
+
+The Planner maps what an ego sees to one target winding number and one weight per neighbour.
+Observations use the ego's goal-aligned frame (x axis towards the goal), so rotating the world
+leaves them unchanged; neighbours are ordered nearest first, re-sorted at every step, and the
+Planner's outputs are matched to neighbours by that order. Padded neighbours are encoded with
+radius 0 (real robots never have it) and a large distance, and sorted last.
+
+Inference is plain numpy (matrix products of the torch actor's weights) so agent processes do
+not import torch; ``PlannerNet`` (the torch actor for training) lives in ``planner_net`` and is
+re-exported here lazily.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maru_fleet.navigation.robots import robot_model
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+from maru_fleet.navigation.winding import wrap_angle
+
+SELF_FEATURES = 5
+NEIGHBOUR_FEATURES = 7
+PAD_DISTANCE = 10.0  # distance feature of a padded neighbour: further than any table
+PLANNERS_DIR = Path(__file__).with_name("planners")
+PLANNER_FORMAT = 1
+HIDDEN_GAIN = float(np.sqrt(2.0))
+OUTPUT_GAIN = 0.01
+
+
+class PlannerUnavailable(RuntimeError):
+    """No trained Planner weights are shipped for the requested setting."""
+
+
+def observation_size(max_neighbours: int) -> int:
+    return SELF_FEATURES + NEIGHBOUR_FEATURES * max_neighbours
+
+
+def hidden_size(n_agents: int) -> int:
+    """Actor width h (layers h, 2h, h) as in the published code."""
+    return 32 if n_agents <= 5 else 64
+
+
+def planner_filename(kinematics: str, n_agents: int) -> str:
+    return f"{kinematics}-n{n_agents}.npz"
+
+
+def _as_complex(points: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
+
+
+def neighbour_order(ego: EgoBatch, nb: NeighbourBatch) -> np.ndarray:
+    """(B, M) neighbour slot indices nearest first; padding last (stable on ties)."""
+    dist = np.abs(_as_complex(nb.pos) - _as_complex(ego.pos)[:, None])
+    return np.argsort(np.where(nb.valid, dist, np.inf), axis=-1, kind="stable")
+
+
+def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, np.ndarray]:
+    """(obs (B, 5 + 7M) float32, order (B, M)) in each ego's goal-aligned frame.
+
+    Self: vx, vy, heading, radius, distance to goal. Per neighbour, nearest first: relative
+    px, py, its vx, vy, radius, gap (centre distance minus both radii), bearing of its velocity
+    (0 when it stands still). Points are complex numbers turned into the frame by conj(f).
+    """
+    b, m = nb.valid.shape
+    pos = _as_complex(ego.pos)
+    to_goal = _as_complex(ego.goal) - pos
+    goal_dist = np.abs(to_goal)
+    frame = np.where(goal_dist > 0.0, np.conj(to_goal) / np.where(goal_dist > 0.0, goal_dist, 1.0), 1.0)
+    rel_world = _as_complex(nb.pos) - pos[:, None]
+    dist = np.abs(rel_world)
+    order = np.argsort(np.where(nb.valid, dist, np.inf), axis=-1, kind="stable")
+
+    obs = np.empty((b, SELF_FEATURES + NEIGHBOUR_FEATURES * m), dtype=np.float32)
+    v_self = _as_complex(ego.vel) * frame
+    obs[:, 0] = v_self.real
+    obs[:, 1] = v_self.imag
+    obs[:, 2] = wrap_angle(ego.heading + np.angle(frame))
+    obs[:, 3] = ego.radius
+    obs[:, 4] = goal_dist
+
+    feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES)
+    rows = np.arange(b)[:, None]
+    rel = (rel_world * frame[:, None])[rows, order]
+    v_nb = (_as_complex(nb.vel) * frame[:, None])[rows, order]
+    radius = nb.radius[rows, order]
+    feat[..., 0] = rel.real
+    feat[..., 1] = rel.imag
+    feat[..., 2] = v_nb.real
+    feat[..., 3] = v_nb.imag
+    feat[..., 4] = radius
+    feat[..., 5] = dist[rows, order] - radius - ego.radius[:, None]
+    feat[..., 6] = np.where(np.abs(v_nb) > 0.0, np.angle(v_nb), 0.0)
+    padding = ~nb.valid[rows, order]
+    if padding.any():
+        pad = np.zeros(NEIGHBOUR_FEATURES, dtype=np.float32)
+        pad[5] = PAD_DISTANCE
+        feat[padding] = pad
+    return obs, order
+
+
+def actions_to_plan(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Planner outputs (B, 2M) in [-1, 1] -> targets a[:M] and alphas 0.5 a[M:] + 0.5."""
+    m = actions.shape[-1] // 2
+    return actions[..., :m], 0.5 * actions[..., m:] + 0.5
+
+
+class Planner:
+    """Deterministic numpy actor: tanh MLP, output tanh(mean); ``trained`` says if it learned."""
+
+    def __init__(
+        self,
+        weights: list[np.ndarray],
+        biases: list[np.ndarray],
+        log_std: np.ndarray,
+        metadata: dict[str, Any],
+        trained: bool,
+    ) -> None:
+        self.weights = [np.ascontiguousarray(w, dtype=np.float64) for w in weights]  # (in, out)
+        self.biases = [np.asarray(b, dtype=np.float64) for b in biases]
+        self.log_std = np.asarray(log_std, dtype=np.float64)
+        self.metadata = dict(metadata)
+        self.trained = bool(trained)
+
+    @property
+    def n_neighbours(self) -> int:
+        return self.weights[-1].shape[1] // 2
+
+    @property
+    def label(self) -> str:
+        return "trained" if self.trained else "UNTRAINED"
+
+    def mean(self, obs: np.ndarray) -> np.ndarray:
+        """Pre-tanh action mean (B, 2M)."""
+        x = np.asarray(obs, dtype=np.float64)
+        for w, b in zip(self.weights[:-1], self.biases[:-1]):
+            x = np.tanh(x @ w + b)
+        return x @ self.weights[-1] + self.biases[-1]
+
+    def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(targets (B, M) in [-1, 1], alphas (B, M) in [0, 1]) matched to neighbours by order."""
+        return actions_to_plan(np.tanh(self.mean(obs)))
+
+    def save(self, path: str | Path) -> Path:
+        """Write an .npz (a few tens of kB) with the weights and a JSON metadata record."""
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {"log_std": self.log_std}
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+        meta = {**self.metadata, "trained": self.trained, "format": PLANNER_FORMAT}
+        with path.open("wb") as f:
+            np.savez(f, metadata=np.array(json.dumps(meta)), **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Planner:
+        with np.load(Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["metadata"]))
+            if meta.get("format") != PLANNER_FORMAT:
+                raise ValueError(f"{path}: planner format {meta.get('format')} is not {PLANNER_FORMAT}")
+            n_layers = sum(1 for k in data.files if k.startswith("w"))
+            weights = [data[f"w{i}"] for i in range(n_layers)]
+            biases = [data[f"b{i}"] for i in range(n_layers)]
+            log_std = data["log_std"]
+        trained = bool(meta.pop("trained"))
+        meta.pop("format")
+        return cls(weights, biases, log_std, meta, trained)
+
+
+def _orthogonal(rng: np.random.Generator, fan_in: int, fan_out: int, gain: float) -> np.ndarray:
+    """(fan_in, fan_out) orthogonal matrix scaled by gain (as torch.nn.init.orthogonal_)."""
+    a = rng.standard_normal((max(fan_in, fan_out), min(fan_in, fan_out)))
+    q, r = np.linalg.qr(a)
+    q = q * np.sign(np.diag(r))
+    q = q if fan_in >= fan_out else q.T
+    return gain * q
+
+
+def untrained_planner(kinematics: str, n_agents: int, seed: int = 0) -> Planner:
+    """A randomly initialised Planner, explicitly labelled untrained."""
+    robot_model(kinematics)
+    m = n_agents - 1
+    h = hidden_size(n_agents)
+    sizes = [observation_size(m), h, 2 * h, h, 2 * m]
+    rng = np.random.default_rng(seed)
+    gains = [HIDDEN_GAIN] * 3 + [OUTPUT_GAIN]
+    weights = [_orthogonal(rng, i, o, g) for i, o, g in zip(sizes[:-1], sizes[1:], gains)]
+    biases = [np.zeros(o) for o in sizes[1:]]
+    meta = {"kinematics": kinematics, "n_agents": n_agents, "hidden": h, "training": None,
+            "init_seed": seed}
+    return Planner(weights, biases, np.zeros(2 * m), meta, trained=False)
+
+
+def load_planner(kinematics: str, n_agents: int, directory: Path = PLANNERS_DIR) -> Planner:
+    """The shipped trained Planner for this setting, or PlannerUnavailable saying what to do."""
+    path = Path(directory) / planner_filename(kinematics, n_agents)
+    if not path.exists():
+        raise PlannerUnavailable(
+            f"no trained planner for {kinematics} N={n_agents} (looked for {path}); "
+            "run `maru train` for this setting or pass --allow-untrained"
+        )
+    planner = Planner.load(path)
+    if (planner.metadata.get("kinematics"), planner.metadata.get("n_agents")) != (
+        kinematics,
+        n_agents,
+    ):
+        raise PlannerUnavailable(
+            f"{path} holds a planner for {planner.metadata.get('kinematics')} "
+            f"N={planner.metadata.get('n_agents')}, not {kinematics} N={n_agents}; "
+            "re-run `maru train` for this setting"
+        )
+    return planner
+
+
+def __getattr__(name: str) -> Any:
+    """Lazy re-export of the torch classes so numpy-only users never import torch."""
+    if name in ("PlannerNet", "TanhNormal"):
+        from maru_fleet.navigation import planner_net
+
+        return getattr(planner_net, name)
+    raise AttributeError(name)

@@ -1,0 +1,195 @@
+"""Robot models: candidate controls, the MPC rollout and the environment step, batched.
+
+Two models, as in the paper's experiments and the published code:
+
+* ``HOLONOMIC`` - control = world-frame velocity command (ux, uy), |u| <= 0.8. The environment
+  smooths the command, v' = (u + v) / 2, and advances p += (v + v') / 2 * dt; the MPC rollout,
+  as in the published code, keeps the current velocity and ramps the command in
+  (closed form, no loop over steps).
+* ``DIFF_DRIVE`` (maru) - control = (v, psi), linear speed and angular rate, with wheel limits
+  |v +- psi / 7.5| <= 0.6; the paper's midpoint-heading equation.
+
+Candidates are held constant over the horizon. Holonomic candidates are expressed in the ego's
+heading frame (16 headings offset by half a step x 5 speeds) and turned into world-frame
+commands by ``controls(ego, candidates)``; diff-drive candidates are frame-free (v, psi).
+The batch simulator and the simulated driver integrate with exactly ``step``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from maru_fleet.navigation.state import EgoBatch
+from maru_fleet.navigation.winding import wrap_angle
+
+HOLONOMIC_V_MAX = 0.8
+HOLONOMIC_HEADINGS = 16
+HOLONOMIC_SPEEDS = 5
+DIFF_DRIVE_V_PREF = 0.6
+DIFF_DRIVE_TURN_SCALE = 7.5  # psi = (r - l) / 2 * 7.5 for wheel speeds (l, r)
+DIFF_DRIVE_WHEEL_STEPS = (-1.0, -0.9, -0.8, -0.7, 0.0, 0.7, 0.8, 0.9, 1.0)
+HOLONOMIC_STOP_SPEED = 1e-4
+
+
+class RobotModel(Protocol):
+    """What the Controller and the simulator need from a robot model."""
+
+    name: str
+    max_speed: float
+
+    def candidates(self) -> np.ndarray: ...
+
+    def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray: ...
+
+    def rollout(
+        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
+    ) -> np.ndarray: ...
+
+    def clamp(self, u: np.ndarray) -> np.ndarray: ...
+
+    def step(
+        self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray, u: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+def _as_complex(points: np.ndarray) -> np.ndarray:
+    """(..., 2) float points as (...) complex x + iy (zero-copy when contiguous)."""
+    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
+
+
+def _as_points(z: np.ndarray) -> np.ndarray:
+    """(...) complex as (..., 2) float (x, y), a zero-copy view."""
+    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
+
+
+@dataclass(frozen=True)
+class HolonomicModel:
+    """Holonomic disc with the published code's smoothed velocity response."""
+
+    name: str = "holonomic"
+    max_speed: float = HOLONOMIC_V_MAX
+
+    def candidates(self) -> np.ndarray:
+        """(80, 2) commands in the ego heading frame, speed-major as the published code orders them.
+
+        Headings -168.75, -146.25, ..., +168.75 degrees (half a step off straight ahead) for each
+        speed of linspace(0, v_max, 5); the 16 zero-speed commands are identical.
+        """
+        step = 2.0 * np.pi / HOLONOMIC_HEADINGS
+        angles = -np.pi + step / 2.0 + step * np.arange(HOLONOMIC_HEADINGS)
+        speeds = np.linspace(0.0, self.max_speed, HOLONOMIC_SPEEDS)
+        s, a = np.meshgrid(speeds, angles, indexing="ij")
+        return np.stack((s * np.cos(a), s * np.sin(a)), axis=-1).reshape(-1, 2)
+
+    def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
+        """World-frame commands (B, C, 2): candidates rotated by each ego's heading."""
+        return _as_points(self._world_complex(ego, candidates))
+
+    @staticmethod
+    def _world_complex(ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
+        """(B, C) complex world commands: candidate x + iy turned by e^(i heading)."""
+        return _as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None]
+
+    def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+        """Predicted positions (B, C, H, 2) after steps 1..H under each constant command.
+
+        As the published MPC models the ego: the current velocity persists and the command
+        ramps in, v_k = v_0 + k dt u, p_k = p_0 + dt (k v_0 + dt u k (k + 1) / 2).
+        """
+        u = self._world_complex(ego, candidates)  # (B, C)
+        k = np.arange(1, horizon + 1, dtype=float)
+        drift = _as_complex(ego.pos)[:, None] + (dt * k)[None, :] * _as_complex(ego.vel)[:, None]
+        traj = u[:, :, None] * (dt * dt * k * (k + 1.0) / 2.0)
+        traj += drift[:, None, :]
+        return _as_points(traj)
+
+    def clamp(self, u: np.ndarray) -> np.ndarray:
+        """Commands scaled onto the disc |u| <= v_max."""
+        u = np.asarray(u, dtype=float)
+        speed = np.linalg.norm(u, axis=-1, keepdims=True)
+        scale = np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-12))
+        return u * scale
+
+    def step(
+        self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray, u: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Environment dynamics v' = (u + v) / 2, p += (v + v') / 2 dt, heading = atan2(v').
+
+        As the published environment, a new speed below 1e-4 snaps to 0 and the heading is then
+        atan2(0, 0) = 0 (``heading`` is not used).
+        """
+        u = self.clamp(u)
+        new_vel = 0.5 * (u + vel)
+        still = np.linalg.norm(new_vel, axis=-1, keepdims=True) < HOLONOMIC_STOP_SPEED
+        new_vel = np.where(still, 0.0, new_vel)
+        new_pos = pos + 0.5 * (vel + new_vel) * dt
+        return new_pos, new_vel, np.arctan2(new_vel[..., 1], new_vel[..., 0])
+
+
+@dataclass(frozen=True)
+class DiffDriveModel:
+    """maru differential drive: (v, psi) with per-wheel limits, the paper's equation."""
+
+    name: str = "diff-drive"
+    max_speed: float = DIFF_DRIVE_V_PREF
+    turn_scale: float = DIFF_DRIVE_TURN_SCALE
+
+    def candidates(self) -> np.ndarray:
+        """(81, 2) (v, psi) from every pair of the nine wheel speeds (left-major)."""
+        wheel = np.asarray(DIFF_DRIVE_WHEEL_STEPS) * self.max_speed
+        left, right = np.meshgrid(wheel, wheel, indexing="ij")
+        v = (left + right) / 2.0
+        psi = (right - left) / 2.0 * self.turn_scale
+        return np.stack((v, psi), axis=-1).reshape(-1, 2)
+
+    def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
+        """(B, C, 2): diff-drive commands do not depend on the frame."""
+        return np.broadcast_to(candidates[None], (ego.size,) + candidates.shape)
+
+    def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+        """Predicted positions (B, C, H, 2): each step moves along the midpoint heading."""
+        v = candidates[:, 0]
+        psi = candidates[:, 1]
+        half = np.arange(horizon, dtype=float) + 0.5  # midpoint of step i: theta0 + (i + 1/2) psi dt
+        turn = np.exp(1j * (half[None, :] * (psi * dt)[:, None]))  # (C, H), shared by all egos
+        step = (v * dt)[:, None] * turn
+        start = _as_complex(ego.pos)[:, None, None]
+        return _as_points(start + np.exp(1j * ego.heading)[:, None, None] * np.cumsum(step, axis=1))
+
+    def clamp(self, u: np.ndarray) -> np.ndarray:
+        """Each wheel speed clipped to +-v_pref (what the robot's firmware does)."""
+        u = np.asarray(u, dtype=float)
+        turn = u[..., 1] / self.turn_scale
+        left = np.clip(u[..., 0] - turn, -self.max_speed, self.max_speed)
+        right = np.clip(u[..., 0] + turn, -self.max_speed, self.max_speed)
+        return np.stack(((left + right) / 2.0, (right - left) / 2.0 * self.turn_scale), axis=-1)
+
+    def step(
+        self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray, u: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The paper's equation; the velocity is set by the command (``vel`` is not used)."""
+        u = self.clamp(u)
+        v, psi = u[..., 0], u[..., 1]
+        mid = heading + psi * dt / 2.0
+        new_pos = pos + (v * dt)[..., None] * np.stack((np.cos(mid), np.sin(mid)), axis=-1)
+        new_heading = heading + psi * dt
+        new_vel = v[..., None] * np.stack((np.cos(new_heading), np.sin(new_heading)), axis=-1)
+        return new_pos, new_vel, wrap_angle(new_heading)
+
+
+HOLONOMIC = HolonomicModel()
+DIFF_DRIVE = DiffDriveModel()
+KINEMATICS: dict[str, RobotModel] = {HOLONOMIC.name: HOLONOMIC, DIFF_DRIVE.name: DIFF_DRIVE}
+
+
+def robot_model(kinematics: str) -> RobotModel:
+    """The model for a kinematics name ("holonomic" or "diff-drive")."""
+    try:
+        return KINEMATICS[kinematics]
+    except KeyError:
+        raise ValueError(
+            f"unknown kinematics {kinematics!r}; use one of {', '.join(KINEMATICS)}"
+        ) from None

@@ -1,0 +1,232 @@
+"""The batch environment: E episodes of N agents stepped together.
+
+Every agent decides on its own observation, but all E*N decisions of a time step are one
+`Navigator.step` call; the world moves with `robots.py`'s `step`, the same dynamics the
+simulated driver uses. Finished episodes leave the active batch so the work shrinks. An agent
+at its goal is commanded zero by the Navigator and comes to rest under those same dynamics; its
+"reached" verdict is sticky.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from maru_fleet.navigation.robots import robot_model
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
+from sim.instances import Instances
+from sim.judge import RUNNING, JudgeSettings, JudgeState, StepVerdict, judge_step, note_starts
+
+log = logging.getLogger(__name__)
+
+
+class RewardSettings(BaseModel):
+    """The Planner's reward per agent and step (paper: -1 collision, +1 goal, danger term)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    collision: float = -1.0
+    goal: float = 1.0
+    danger_distance: float = 0.25  # surface gap (centre distance - 2 radii) below which it costs
+    danger_scale: float = 1.5      # as coded; the paper writes 0.5
+    radius: float = 0.15
+
+
+def step_rewards(settings: RewardSettings, verdict: StepVerdict) -> np.ndarray:
+    """(A, N) rewards of one step from the judge's verdict."""
+    gap = verdict.nearest - 2.0 * settings.radius
+    danger = np.where(gap < settings.danger_distance, (gap - settings.danger_distance) * settings.danger_scale, 0.0)
+    return np.where(
+        verdict.in_contact, settings.collision, np.where(verdict.new_reached, settings.goal, danger)
+    )
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """True state of the A active episodes: (A, N, ...) arrays."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    heading: np.ndarray
+
+
+class Observer(Protocol):
+    """Turns the true state into what agents observe (noise, latency can be injected here)."""
+
+    def observe(self, step: int, episodes: np.ndarray, world: WorldState) -> WorldState: ...
+
+
+class PerfectObserver:
+    """Agents see the true state."""
+
+    def observe(self, step: int, episodes: np.ndarray, world: WorldState) -> WorldState:
+        return world
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One simulated step of the active episodes, handed to every hook."""
+
+    step: int                 # control steps done after this one (time = step * dt)
+    episodes: np.ndarray      # (A,) episode indices; row a * N + i of the batches is agent i of episodes[a]
+    ego: EgoBatch             # (A*N) what the egos observed
+    neighbours: NeighbourBatch
+    decision: object          # navigation Decision for the A*N egos
+    world: WorldState         # true state after the step
+    rewards: np.ndarray       # (A, N)
+    reached: np.ndarray       # (A, N) reached goal (sticky) after the step
+    outcome: np.ndarray       # (A,) judge outcome after the step (RUNNING = 0 continues)
+
+
+StepHook = Callable[[StepRecord], None]
+
+
+@dataclass
+class BatchResult:
+    """Verdicts and trajectories of a batch run."""
+
+    instances: Instances
+    judge: JudgeSettings
+    state: JudgeState
+    trajectories: np.ndarray  # (E, T+1, N, 2), positions held after an episode ended
+
+
+class Navigator(Protocol):
+    def reset(self, batch_size: int, rng: np.random.Generator) -> None: ...
+    def step(self, ego: EgoBatch, nb: NeighbourBatch) -> object: ...
+
+
+class BatchSimulator:
+    """Runs instance sets through one Navigator, all agents of all episodes together."""
+
+    def __init__(
+        self,
+        navigator: Navigator,
+        kinematics: str,
+        judge: JudgeSettings,
+        planning_radius: float | None = None,
+        observer: Observer | None = None,
+        hooks: Sequence[StepHook] = (),
+        rewards: RewardSettings | None = None,
+    ) -> None:
+        self.navigator = navigator
+        self.kinematics = kinematics
+        self.model = robot_model(kinematics)
+        self.judge = judge
+        self.planning_radius = planning_radius if planning_radius is not None else (
+            0.15 if kinematics == "holonomic" else 0.20
+        )
+        self.observer = observer or PerfectObserver()
+        self.hooks = list(hooks)
+        self.rewards = rewards or RewardSettings()
+
+    def run(
+        self,
+        instances: Instances,
+        seed: int = 0,
+        progress: Callable[[int], None] | None = None,
+        episode_ids: np.ndarray | None = None,
+    ) -> BatchResult:
+        """Simulate every episode to its outcome; `progress(k)` is told of k newly finished.
+
+        Episode k's randomness (planner offsets) depends only on (seed, episode_ids[k]), default
+        k, so an episode behaves the same alone as inside any batch.
+        """
+        starts, goals = instances.starts, instances.goals
+        e, n = starts.shape[:2]
+        dt = self.judge.dt
+        steps = self.judge.timeout_steps
+        state = JudgeState.empty(e, n)
+        note_starts(state, starts)
+        traj = np.empty((e, steps + 1, n, 2))
+        traj[:, 0] = starts
+
+        delta = goals - starts
+        world = WorldState(
+            pos=starts.copy(),
+            vel=np.zeros_like(starts),
+            heading=np.arctan2(delta[..., 1], delta[..., 0]),
+        )
+        radius = np.full((e, n), self.planning_radius)
+        active = np.arange(e)
+        self.navigator.reset(e * n, np.random.default_rng(seed))
+        ids = np.arange(e) if episode_ids is None else np.asarray(episode_ids)
+        _set_offsets(self.navigator, episode_offsets(seed, ids, n, self.navigator))
+
+        for step in range(1, steps + 1):
+            seen = self.observer.observe(step, active, world)
+            ego, nb = world_to_batches(seen.pos, seen.vel, seen.heading, radius[active], goals[active])
+            decision = self.navigator.step(ego, nb)
+            u = np.asarray(decision.controls, dtype=np.float64)
+            pos, vel, heading = self.model.step(
+                world.pos.reshape(-1, 2), world.vel.reshape(-1, 2), world.heading.reshape(-1), u, dt
+            )
+            shape = world.pos.shape
+            world = WorldState(pos.reshape(shape), vel.reshape(shape), heading.reshape(shape[:2]))
+            pos = world.pos
+            traj[active, step] = pos
+
+            verdict = judge_step(self.judge, state, active, pos, goals[active], step)
+            if self.hooks:
+                record = StepRecord(
+                    step=step,
+                    episodes=active,
+                    ego=ego,
+                    neighbours=nb,
+                    decision=decision,
+                    world=world,
+                    rewards=step_rewards(self.rewards, verdict),
+                    reached=state.reached[active],
+                    outcome=verdict.outcome,
+                )
+                for hook in self.hooks:
+                    hook(record)
+
+            done = verdict.outcome != RUNNING
+            if done.any():
+                ended = active[done]
+                traj[ended, step + 1 :] = pos[done][:, None]
+                if progress is not None:
+                    progress(int(done.sum()))
+                keep = ~done
+                active = active[keep]
+                if active.size == 0:
+                    break
+                world = WorldState(world.pos[keep], world.vel[keep], world.heading[keep])
+                _keep_rows(self.navigator, np.repeat(keep, n))
+        return BatchResult(instances=instances, judge=self.judge, state=state, trajectories=traj)
+
+
+def episode_offsets(
+    seed: int, episode_ids: np.ndarray, robots: int, navigator: Navigator
+) -> np.ndarray | None:
+    """(E*N,) planner offsets drawn per episode id, the same alone or in a batch."""
+    period = getattr(getattr(navigator, "config", None), "plan_period", None)
+    if period is None or episode_ids.size == 0:
+        return None
+    draws = [np.random.default_rng([seed, int(k)]).integers(0, period, size=robots) for k in episode_ids]
+    return np.concatenate(draws)
+
+
+# The Navigator keeps per-ego memory (plan offsets, current plans) sized at reset() and has no
+# public way to set offsets or drop rows; until it grows one, these two adapt its state here.
+def _set_offsets(navigator: Navigator, offsets: np.ndarray | None) -> None:
+    if offsets is not None and getattr(navigator, "_offsets", None) is not None:
+        navigator._offsets = offsets  # type: ignore[attr-defined]
+
+
+def _keep_rows(navigator: Navigator, rows: np.ndarray) -> None:
+    """Shrink the navigator's per-ego memory to the egos still running (boolean `rows`)."""
+    keep = getattr(navigator, "keep", None)
+    if callable(keep):
+        keep(rows)
+        return
+    for name in ("_offsets", "_targets", "_alphas"):
+        value = getattr(navigator, name, None)
+        if value is not None:
+            setattr(navigator, name, value[rows])

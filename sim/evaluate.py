@@ -1,0 +1,142 @@
+"""Batch evaluation of one navigation method on one instance set: the core of `maru eval`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim.batch import BatchResult, BatchSimulator
+from sim.instances import Instances
+from sim.judge import JudgeSettings
+from sim.metrics import EpisodeResult, Summary, episode_results, summarize
+
+METHODS = ("vanilla", "tmpc", "wnum", "orca")
+KINEMATICS = ("holonomic", "diff-drive")
+
+
+class EvaluationError(ValueError):
+    """A method/setting combination that cannot be evaluated; the message says why."""
+
+
+@dataclass(frozen=True)
+class NavigatorSetup:
+    """A ready Navigator and how to label it in reports."""
+
+    navigator: Any
+    weights_source: str
+    planner: str | None  # "trained" / "untrained" for wnum, None otherwise
+    planner_source: str | None
+
+
+def make_navigator(
+    method: str,
+    kinematics: str,
+    robots: int,
+    judge: JudgeSettings,
+    allow_untrained: bool = False,
+    weights: Any | None = None,
+    weights_source: str | None = None,
+) -> NavigatorSetup:
+    """The Navigator for a method with its shipped weights (or `weights`) and planner."""
+    from maru_fleet.navigation import navigator as nav
+    from maru_fleet.navigation import presets
+    from maru_fleet.navigation.controller import CostWeights
+    from maru_fleet.navigation.planner import PlannerUnavailable
+
+    if method not in METHODS:
+        raise EvaluationError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
+    if kinematics not in KINEMATICS:
+        raise EvaluationError(f"unknown kinematics {kinematics!r}: use one of {', '.join(KINEMATICS)}")
+    overrides: dict[str, Any] = {"goal_tolerance": judge.goal_threshold, "dt": judge.dt}
+    if weights is None:
+        entry = presets.weight_entry(method, kinematics, robots)
+        weights = CostWeights(**{k: entry[k] for k in CostWeights.model_fields})
+        weights_source = f"{entry['source']} (weights.json {method}/{kinematics}/N={entry['n_agents']})"
+    overrides["weights"] = weights
+    if method == "orca":
+        weights_source = "none (ORCA via pyrvo has no cost weights)"
+    try:
+        navigator = nav.make_navigator(
+            method, kinematics, robots, allow_untrained=allow_untrained, **overrides
+        )
+    except PlannerUnavailable as exc:
+        raise EvaluationError(str(exc)) from None
+    trained = navigator.planner_trained
+    label = None if trained is None else ("trained" if trained else "untrained")
+    source = None
+    if trained is not None:
+        meta = getattr(navigator.planner, "metadata", {})
+        source = str(meta.get("training") or "shipped planner") if trained else "random initialisation"
+    return NavigatorSetup(navigator, weights_source or "given", label, source)
+
+
+@dataclass
+class EvalReport:
+    """Everything `maru eval` prints and writes."""
+
+    method: str
+    kinematics: str
+    instances: Instances
+    setup: NavigatorSetup
+    result: BatchResult
+    episodes: list[EpisodeResult]
+    summary: Summary
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "method": self.method,
+            "kinematics": self.kinematics,
+            "robots": self.instances.robots,
+            "episodes": [e.model_dump() for e in self.episodes],
+            "summary": self.summary.model_dump(),
+            "weights_source": self.setup.weights_source,
+            "instances": self.instances.source,
+            "judge": self.result.judge.model_dump(),
+        }
+        if self.setup.planner is not None:
+            out["planner"] = self.setup.planner
+            out["planner_source"] = self.setup.planner_source
+        return out
+
+
+def evaluate(
+    method: str,
+    kinematics: str,
+    instances: Instances,
+    seed: int = 0,
+    judge: JudgeSettings | None = None,
+    allow_untrained: bool = False,
+    progress: Callable[[int], None] | None = None,
+    weights: Any | None = None,
+    weights_source: str | None = None,
+) -> EvalReport:
+    """Run every episode of `instances` with one method and judge them."""
+    judge = judge or JudgeSettings.for_kinematics(kinematics)
+    setup = make_navigator(
+        method, kinematics, instances.robots, judge, allow_untrained, weights, weights_source
+    )
+    sim = BatchSimulator(setup.navigator, kinematics, judge)
+    result = sim.run(instances, seed=seed, progress=progress)
+    starts, goals = instances.starts, instances.goals
+    return EvalReport(
+        method=method,
+        kinematics=kinematics,
+        instances=instances,
+        setup=setup,
+        result=result,
+        episodes=episode_results(judge, starts, goals, result.state),
+        summary=summarize(judge, starts, goals, result.state),
+    )
+
+
+def episode_trajectory(report: EvalReport, index: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """(trajectory (T+1, N, 2), goals (N, 2), end step) of one evaluated episode."""
+    if not 0 <= index < report.instances.episodes:
+        raise EvaluationError(
+            f"--plot-episode {index} is out of range: {report.instances.episodes} episodes were run"
+        )
+    r = report.result
+    return r.trajectories[index], report.instances.goals[index], int(r.state.end_step[index])

@@ -1,0 +1,154 @@
+"""Outcome judging of episodes, as the published evaluation code does it.
+
+Every threshold is a named setting of `JudgeSettings`, so the published behaviour (the default)
+and the physically correct variants are one flag apart and always reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+OUTCOME_NAMES = {RUNNING: "running", SUCCESS: "success", COLLISION: "collision", TIMEOUT: "timeout"}
+
+
+class JudgeSettings(BaseModel):
+    """Goal, collision and time-limit rules of one evaluation setting."""
+
+    model_config = ConfigDict(frozen=True)
+
+    goal_threshold: float = Field(gt=0, description="centre within this of the goal = reached")
+    collision_distance: float = Field(gt=0, description="centre distance below this = collision")
+    time_limit: float = Field(gt=0, description="seconds; also the failure time of extra time")
+    v_max: float = Field(gt=0, description="speed for the straight-line time |g - s| / v_max")
+    dt: float = Field(default=0.1, gt=0)
+    timeout_one_second_early: bool = Field(
+        default=True, description="published quirk: timeout when time >= time_limit - 1"
+    )
+
+    @classmethod
+    def for_kinematics(cls, kinematics: str, physical_collision: bool = False, **overrides: object) -> JudgeSettings:
+        """The published settings: holonomic (radius 0.15) or maru (0.20 coded, 0.15 physical)."""
+        if kinematics == "holonomic":
+            base = dict(goal_threshold=0.15, collision_distance=0.30, time_limit=20.0, v_max=0.8)
+        elif kinematics == "diff-drive":
+            base = dict(
+                goal_threshold=1.5 * 0.20,
+                collision_distance=0.30 if physical_collision else 0.40,
+                time_limit=30.0,
+                v_max=0.6,
+            )
+        else:
+            raise ValueError(f"unknown kinematics {kinematics!r}: use holonomic or diff-drive")
+        base.update(overrides)
+        return cls(**base)
+
+    @property
+    def timeout_steps(self) -> int:
+        """Number of control steps after which an unfinished episode is a timeout."""
+        limit = self.time_limit - 1.0 if self.timeout_one_second_early else self.time_limit
+        return int(np.ceil(limit / self.dt - 1e-9))
+
+
+@dataclass
+class JudgeState:
+    """Running verdicts of E episodes of N agents."""
+
+    reached: np.ndarray       # (E, N) bool, sticky
+    goal_step: np.ndarray     # (E, N) int, step at which the agent first reached, -1 if never
+    collided: np.ndarray      # (E, N) bool, agent took part in the ending collision
+    outcome: np.ndarray       # (E,) int, RUNNING until decided
+    end_step: np.ndarray      # (E,) int, step at which the outcome was decided
+    min_distance: np.ndarray  # (E,) float, smallest centre distance seen
+
+    @classmethod
+    def empty(cls, episodes: int, robots: int) -> JudgeState:
+        return cls(
+            reached=np.zeros((episodes, robots), dtype=bool),
+            goal_step=np.full((episodes, robots), -1, dtype=np.int64),
+            collided=np.zeros((episodes, robots), dtype=bool),
+            outcome=np.zeros(episodes, dtype=np.int64),
+            end_step=np.full(episodes, -1, dtype=np.int64),
+            min_distance=np.full(episodes, np.inf),
+        )
+
+
+@dataclass(frozen=True)
+class StepVerdict:
+    """What one judged step found, per agent of the A judged episodes (for rewards and hooks)."""
+
+    new_reached: np.ndarray  # (A, N) bool, reached the goal at this step
+    in_contact: np.ndarray   # (A, N) bool, closer than the collision distance to someone
+    nearest: np.ndarray      # (A, N) centre distance to the nearest other agent
+    outcome: np.ndarray      # (A,) outcome after this step
+
+
+def pair_distances(pos: np.ndarray) -> np.ndarray:
+    """(E, N, N) centre distances, +inf on the diagonal."""
+    d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+    n = pos.shape[1]
+    d[:, np.arange(n), np.arange(n)] = np.inf
+    return d
+
+
+def note_starts(state: JudgeState, pos: np.ndarray) -> None:
+    """Count the start positions (E, N, 2) in the per-episode minimum distance."""
+    state.min_distance[:] = np.minimum(state.min_distance, pair_distances(pos).min(axis=(1, 2)))
+
+
+def judge_step(
+    settings: JudgeSettings,
+    state: JudgeState,
+    episodes: np.ndarray,
+    pos: np.ndarray,
+    goals: np.ndarray,
+    step: int,
+) -> StepVerdict:
+    """Judge the positions after `step` control steps of the listed running episodes.
+
+    `pos` and `goals` are (A, N, 2) for the A episode indices in `episodes`; updates `state` in
+    place. Timeout is checked first, then collision, then success, as the published code does.
+    """
+    dist = pair_distances(pos)
+    nearest = dist.min(axis=2)
+    state.min_distance[episodes] = np.minimum(state.min_distance[episodes], nearest.min(axis=1))
+    at_goal = np.linalg.norm(pos - goals, axis=-1) < settings.goal_threshold
+    was = state.reached[episodes]
+    new = at_goal & ~was
+    reached = was | at_goal
+    state.reached[episodes] = reached
+    state.goal_step[episodes] = np.where(new, step, state.goal_step[episodes])
+
+    hit = dist < settings.collision_distance
+    collided_agents = hit.any(axis=2)
+    collision = collided_agents.any(axis=1)
+    outcome = np.where(
+        step >= settings.timeout_steps,
+        TIMEOUT,
+        np.where(collision, COLLISION, np.where(reached.all(axis=1), SUCCESS, RUNNING)),
+    )
+    state.outcome[episodes] = outcome
+    decided = outcome != RUNNING
+    state.end_step[episodes] = np.where(decided, step, -1)
+    state.collided[episodes] = collided_agents & (outcome == COLLISION)[:, None]
+    return StepVerdict(new_reached=new, in_contact=collided_agents, nearest=nearest, outcome=outcome)
+
+
+def judge_trajectories(settings: JudgeSettings, traj: np.ndarray, goals: np.ndarray) -> JudgeState:
+    """Judge recorded trajectories (E, T+1, N, 2) (row 0 = starts) against goals (E, N, 2).
+
+    Runs the same step rule as the simulator; an episode still running when its trajectory ends
+    stays RUNNING.
+    """
+    episodes, steps = traj.shape[0], traj.shape[1] - 1
+    state = JudgeState.empty(episodes, traj.shape[2])
+    note_starts(state, traj[:, 0])
+    for step in range(1, steps + 1):
+        active = np.flatnonzero(state.outcome == RUNNING)
+        if active.size == 0:
+            break
+        judge_step(settings, state, active, traj[active, step], goals[active], step)
+    return state

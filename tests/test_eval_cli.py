@@ -1,0 +1,96 @@
+"""`maru eval` end to end in a subprocess: bad input fails in one line, good input writes JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maru_fleet.navigation.planner import PLANNERS_DIR, planner_filename
+
+
+def _maru(*args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-c", "from deploy.cli import main; main()", "eval", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
+def _one_line_error(proc: subprocess.CompletedProcess[str], fragment: str) -> None:
+    assert proc.returncode != 0
+    # log records (e.g. a weights fallback warning) may precede it; the error itself is one line
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and " WARNING " not in ln]
+    assert len(lines) == 1, proc.stderr
+    assert fragment in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.fixture()
+def pairs_file(tmp_path: Path) -> Path:
+    path = tmp_path / "pairs.npy"
+    np.save(path, np.zeros((3, 2, 4, 2)))
+    return path
+
+
+def test_unknown_method() -> None:
+    _one_line_error(_maru("--method", "rrt", "--instances", "random:2"), "unknown method")
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    _one_line_error(_maru("--method", "vanilla", "--instances", str(tmp_path / "no.npy")), "not found")
+
+
+def test_wrong_shape(tmp_path: Path) -> None:
+    path = tmp_path / "bad.npy"
+    np.save(path, np.zeros((3, 3, 4, 2)))
+    _one_line_error(_maru("--method", "vanilla", "--instances", str(path)), "shape")
+
+
+def test_robot_count_disagrees(pairs_file: Path) -> None:
+    _one_line_error(
+        _maru("--method", "vanilla", "--instances", str(pairs_file), "--robots", "5"), "N = 4"
+    )
+
+
+@pytest.mark.parametrize(
+    "args", [("--instances", "crossing:0"), ("--instances", "random:3", "--episodes", "0")]
+)
+def test_non_positive_counts(args: tuple[str, ...]) -> None:
+    _one_line_error(_maru("--method", "vanilla", *args), "positive")
+
+
+def test_wnum_without_trained_planner_fails_clearly() -> None:
+    if (PLANNERS_DIR / planner_filename("holonomic", 11)).exists():
+        pytest.skip("a trained N = 11 planner is shipped")
+    _one_line_error(
+        _maru("--method", "wnum", "--instances", "random:1", "--robots", "11"), "--allow-untrained"
+    )
+
+
+def test_json_and_plot(tmp_path: Path) -> None:
+    out, png = tmp_path / "r.json", tmp_path / "e.png"
+    proc = _maru(
+        "--method", "wnum", "--allow-untrained", "--instances", "crossing:3", "--robots", "3",
+        "--seed", "4", "--json", str(out), "--plot", str(png), "--plot-episode", "1",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "UNTRAINED" in proc.stdout
+    data = json.loads(out.read_text())
+    assert {"method", "kinematics", "robots", "episodes", "summary", "planner"} <= set(data)
+    assert (data["method"], data["kinematics"], data["robots"], data["planner"]) == (
+        "wnum", "holonomic", 3, "untrained",
+    )
+    assert len(data["episodes"]) == 3
+    for i, ep in enumerate(data["episodes"]):
+        assert set(ep) == {"index", "outcome", "time", "extra_time", "min_distance"}
+        assert ep["index"] == i and ep["outcome"] in {"success", "collision", "timeout"}
+    s = data["summary"]
+    assert set(s) == {
+        "episodes", "success_rate", "collision_rate", "timeout_rate", "mean_extra_time",
+        "mean_extra_time_success",
+    }
+    assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+    assert s["mean_extra_time"] == pytest.approx(np.mean([e["extra_time"] for e in data["episodes"]]))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,144 @@
+"""Each cost term alone, then the Controller's choice."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maru_fleet.navigation import costs
+from maru_fleet.navigation.controller import Controller, CostWeights
+from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+
+
+def _ego(pos=(0.0, 0.0), vel=(0.0, 0.0), heading=0.0, goal=(3.0, 0.0)) -> EgoBatch:
+    return EgoBatch(np.array([pos], float), np.array([vel], float), np.array([heading]),
+                    np.array([0.15]), np.array([goal], float))
+
+
+def _nb(pos, vel) -> NeighbourBatch:
+    pos = np.asarray(pos, float)[None]
+    m = pos.shape[1]
+    return NeighbourBatch(pos, np.asarray(vel, float)[None], np.full((1, m), 0.15),
+                          np.ones((1, m), bool), np.arange(m)[None])
+
+
+def test_goal_cost_prefers_the_candidate_heading_at_the_goal() -> None:
+    for goal_angle in (0.3, 2.0, -2.5):
+        goal = 3.0 * np.array([np.cos(goal_angle), np.sin(goal_angle)])
+        ego = _ego(goal=goal)
+        cands = HOLONOMIC.candidates()
+        traj = HOLONOMIC.rollout(ego, cands, 10, 0.1)
+        cost = costs.goal_cost(traj, ego.goal, ego.pos)
+        best = HOLONOMIC.controls(ego, cands)[0, cost[0].argmin()]
+        assert np.linalg.norm(best) == pytest.approx(0.8)
+        err = np.angle(np.exp(1j * (np.arctan2(best[1], best[0]) - goal_angle)))
+        assert abs(err) <= np.deg2rad(11.25) + 1e-9
+
+
+def test_goal_cost_freezes_after_the_closest_approach() -> None:
+    goal = np.array([[1.0, 0.0]])
+    start = np.zeros((1, 2))
+    xs = np.array([0.5, 1.0, 1.5, 2.0])  # passes the goal at step 2, then moves away
+    traj = np.stack((xs, np.zeros(4)), -1)[None, None]
+    assert costs.goal_cost(traj, goal, start)[0, 0] == pytest.approx(4 * (0.5 + 0 + 0 + 0))
+    away = np.stack((-xs, np.zeros(4)), -1)[None, None]  # monotone: summed as is
+    assert costs.goal_cost(away, goal, start)[0, 0] == pytest.approx(4 * np.sum(1 + xs))
+
+
+def test_obstacle_cost_is_larger_ahead_of_a_moving_neighbour_than_behind() -> None:
+    nb_traj = np.zeros((1, 1, 1, 2))
+    vel = np.array([[[0.5, 0.0]]])
+    valid = np.ones((1, 1), bool)
+    d = 0.4
+    ahead = np.array([[[[d, 0.0]]]])
+    behind = np.array([[[[-d, 0.0]]]])
+    side = np.array([[[[0.0, d]]]])
+    a = costs.obstacle_density(ahead, nb_traj, vel, valid)[0, 0]
+    b = costs.obstacle_density(behind, nb_traj, vel, valid)[0, 0]
+    s = costs.obstacle_density(side, nb_traj, vel, valid)[0, 0]
+    assert a > s > b > 0.0
+    assert a == pytest.approx(np.exp(-0.5 * (d / 0.5) ** 2))
+    # orientation follows the neighbour's velocity
+    turned = costs.obstacle_density(side, nb_traj, np.array([[[0.0, 0.5]]]), valid)[0, 0]
+    assert turned == pytest.approx(a)
+
+
+def test_obstacle_cost_ignores_padding() -> None:
+    traj = np.array([[[[0.3, 0.0]]]])
+    nb_traj = np.array([[[[0.0, 0.0]], [[0.3, 0.0]]]])
+    vel = np.zeros((1, 2, 2))
+    one = costs.obstacle_density(traj, nb_traj[:, :1], vel[:, :1], np.ones((1, 1), bool))
+    padded = costs.obstacle_density(traj, nb_traj, vel, np.array([[True, False]]))
+    np.testing.assert_allclose(one, padded)
+
+
+def test_boundary_cost_grows_towards_a_wall() -> None:
+    table = (-4.0, 3.6, -2.6, 2.6)
+    xs = np.array([0.0, 2.5, 3.0, 3.4, 3.6, 3.8])
+    traj = np.stack((xs, np.zeros_like(xs)), -1)[None, :, None, :]  # (1, C, 1, 2)
+    cost = costs.boundary_density(traj, table)[0]
+    assert np.all(np.diff(cost) > 0)
+    assert cost[0] < 1e-10
+    assert cost[-1] > 0.25  # past the wall the term exceeds its value on the wall
+
+
+def test_winding_cost_prefers_the_side_matching_the_target_sign() -> None:
+    # a neighbour coming head-on; passing it on the left gives w > 0 and on the right w < 0
+    ego = _ego(vel=(0.0, 0.0))
+    nb = _nb([[1.5, 0.0]], [[-0.8, 0.0]])
+    cands = HOLONOMIC.candidates()
+    traj = HOLONOMIC.rollout(ego, cands, 10, 0.1)
+    nb_traj = nb.pos[:, :, None, :] + 0.1 * np.arange(1, 11)[None, None, :, None] * nb.vel[:, :, None, :]
+    w = costs.predicted_windings(ego.pos, traj, nb.pos, nb_traj)[0, :, 0]
+    side = HOLONOMIC.controls(ego, cands)[0, :, 1]  # >0: the ego moves left (+y)
+    for target in (0.5, -0.5):
+        cost = costs.winding_cost(w[None, :, None], np.array([[target]]), np.ones((1, 1)),
+                                  np.ones((1, 1), bool))[0]
+        best = cost.argmin()
+        assert np.sign(w[best]) == np.sign(target)
+    # dodging to its right (-y) lets the neighbour pass on the ego's left: the bearing grows
+    assert w[np.argmax(side)] < 0 < w[np.argmin(side)]
+    weightless = costs.winding_cost(w[None, :, None], np.array([[0.5]]), np.zeros((1, 1)),
+                                    np.ones((1, 1), bool))
+    assert np.all(weightless == 0.0)
+
+
+def test_tmpc_cost_rewards_large_winding_either_side() -> None:
+    w = np.array([[[0.0], [0.3], [-0.4]]])
+    cost = costs.tmpc_winding_cost(w, np.ones((1, 1), bool))[0]
+    assert cost.argmin() == 2 and cost[0] == 0.0 and cost[1] < 0.0
+
+
+def test_controller_avoids_a_head_on_neighbour_and_matches_targets() -> None:
+    ego = _ego(vel=(0.8, 0.0), heading=0.0, goal=(4.0, 0.0))
+    nb = _nb([[1.0, 0.0]], [[-0.8, 0.0]])
+    weights = CostWeights(goal=2.67, obstacle=19.9, winding=100.0)
+    vanilla = Controller(HOLONOMIC, weights, "vanilla").evaluate(ego, nb)
+    assert vanilla.obstacle.min() == 0.0 and vanilla.goal.min() == 0.0
+    chosen_w = []
+    for target in (1.0, -1.0):
+        ctl = Controller(HOLONOMIC, weights, "wnum")
+        ev = ctl.evaluate(ego, nb, np.array([[target]]), np.array([[1.0]]))
+        traj = HOLONOMIC.rollout(ego, ctl.candidates, 10, 0.1)[0, ev.best[0]]
+        chosen_w.append(traj[-1, 1])
+    assert chosen_w[0] < 0.0 < chosen_w[1]  # +1: dodge right, -1: dodge left
+
+
+def test_controller_diff_drive_returns_a_candidate() -> None:
+    ego = _ego(goal=(0.0, 2.0))
+    nb = _nb([[2.0, 2.0]], [[0.0, 0.0]])
+    u = Controller(DIFF_DRIVE, CostWeights(goal=5.52, obstacle=15.09), "vanilla").solve(ego, nb)
+    assert any(np.allclose(u[0], c) for c in DIFF_DRIVE.candidates())
+    ctl = Controller(DIFF_DRIVE, CostWeights(goal=5.52, obstacle=15.09), "vanilla")
+    ev = ctl.evaluate(ego, nb)
+    end = DIFF_DRIVE.rollout(ego, ctl.candidates, 10, 0.1)[0, :, -1]
+    gain = np.linalg.norm(ego.goal - ego.pos) - np.linalg.norm(end - ego.goal, axis=-1)
+    assert gain[ev.best[0]] > 0.5 * gain.max()  # makes real progress towards the goal
+
+
+def test_argmin_ties_take_the_first_candidate() -> None:
+    ego = _ego(goal=(0.0, 0.0))  # at the goal: every zero-speed candidate ties at cost 0
+    nb = NeighbourBatch.empty(1, 2)
+    ev = Controller(HOLONOMIC, CostWeights(goal=1.0, obstacle=1.0), "vanilla").evaluate(ego, nb)
+    assert ev.best[0] == np.flatnonzero(ev.total[0] == ev.total[0].min())[0]

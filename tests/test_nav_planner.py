@@ -1,0 +1,138 @@
+"""Planner: observation invariance and padding, TanhNormal densities, numpy/torch agreement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from maru_fleet.navigation.planner import (
+    PlannerUnavailable,
+    Planner,
+    encode_observation,
+    load_planner,
+    observation_size,
+    untrained_planner,
+)
+from maru_fleet.navigation.planner_net import PlannerNet, TanhNormal
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
+
+torch.set_num_threads(1)
+
+
+def _world(seed: int = 0, e: int = 2, n: int = 5):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-2, 2, (e, n, 2))
+    vel = rng.uniform(-0.6, 0.6, (e, n, 2))
+    heading = rng.uniform(-np.pi, np.pi, (e, n))
+    goal = rng.uniform(-2, 2, (e, n, 2))
+    return world_to_batches(pos, vel, heading, np.full((e, n), 0.15), goal)
+
+
+def _rotate(v: np.ndarray, a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.stack((c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]), -1)
+
+
+@pytest.mark.parametrize("angle", [0.7, -2.9, np.pi])
+def test_observation_invariant_to_rotating_and_shifting_the_world(angle: float) -> None:
+    ego, nb = _world()
+    shift = np.array([1.3, -0.4])
+    ego2 = EgoBatch(_rotate(ego.pos, angle) + shift, _rotate(ego.vel, angle), ego.heading + angle,
+                    ego.radius, _rotate(ego.goal, angle) + shift)
+    nb2 = NeighbourBatch(_rotate(nb.pos, angle) + shift, _rotate(nb.vel, angle), nb.radius,
+                         nb.valid, nb.ids)
+    obs, order = encode_observation(ego, nb)
+    obs2, order2 = encode_observation(ego2, nb2)
+    np.testing.assert_array_equal(order, order2)
+    diff = np.abs(obs - obs2)
+    # headings and velocity bearings are angles: compare them on the circle
+    angles = [2] + [5 + 7 * j + 6 for j in range(nb.max_neighbours)]
+    diff[:, angles] = np.abs(np.angle(np.exp(1j * (obs[:, angles] - obs2[:, angles]))))
+    assert diff.max() < 1e-5
+
+
+def test_neighbours_nearest_first_and_padding_last() -> None:
+    ego, nb = _world(n=4, e=1)
+    ego, nb = ego.take([0]), nb.take([0])
+    valid = nb.valid.copy()
+    valid[0, 0] = False
+    nb = NeighbourBatch(nb.pos, nb.vel, nb.radius, valid, np.where(valid, nb.ids, -1))
+    obs, order = encode_observation(ego, nb)
+    assert obs.shape == (1, observation_size(3)) and obs.dtype == np.float32
+    assert order[0, -1] == 0
+    dist = np.linalg.norm(nb.pos[0, order[0, :2]] - ego.pos[0], axis=-1)
+    assert dist[0] <= dist[1]
+    pad = obs[0, 5 + 7 * 2:]
+    assert pad[4] == 0.0 and pad[5] > 5.0  # radius 0, far away
+    assert np.all(obs[0, 5:5 + 7 * 2].reshape(2, 7)[:, 4] > 0)
+
+
+def test_tanh_normal_log_prob_matches_a_numeric_density() -> None:
+    loc = torch.tensor([[0.3, -0.6, 0.9]], dtype=torch.float64)
+    scale = torch.tensor([[0.5, 0.8, 0.6]], dtype=torch.float64)
+    dist = TanhNormal(loc, scale)
+    normal = torch.distributions.Normal(loc, scale)
+    for a in (-0.9, -0.2, 0.4, 0.95):
+        h = 1e-5
+        act = torch.full((1, 3), a, dtype=torch.float64)
+        hi = normal.cdf(torch.atanh(act + h))
+        lo = normal.cdf(torch.atanh(act - h))
+        numeric = torch.log((hi - lo) / (2 * h)).sum(-1)
+        assert dist.log_prob(act).item() == pytest.approx(numeric.item(), rel=1e-5, abs=1e-5)
+    grid = torch.linspace(-1 + 1e-6, 1 - 1e-6, 200001, dtype=torch.float64)
+    one = TanhNormal(loc[:, :1], scale[:, :1])
+    dens = one.log_prob(grid[:, None]).exp()
+    assert torch.trapezoid(dens, grid).item() == pytest.approx(1.0, abs=1e-3)
+
+
+def test_tanh_normal_is_stable_near_the_bounds_and_consistent() -> None:
+    torch.manual_seed(0)
+    loc = torch.tensor([[6.0, -6.0]], requires_grad=True)
+    dist = TanhNormal(loc, torch.tensor([[0.2, 0.2]]))
+    lp = dist.log_prob(torch.tensor([[1.0, -1.0]]))
+    assert torch.isfinite(lp).all()
+    lp.sum().backward()
+    assert torch.isfinite(loc.grad).all()
+    a, lp_exact = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).sample_with_log_prob()
+    lp_again = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).log_prob(a)
+    assert torch.allclose(lp_exact, lp_again, atol=1e-3, rtol=1e-4)
+    ent = TanhNormal(torch.zeros(1, 2), torch.ones(1, 2)).entropy(n_samples=4000)
+    assert ent.shape == (1,) and -2.0 < ent.item() < 2.0 * 1.42
+    assert torch.equal(TanhNormal(loc, torch.ones(1, 2)).mode, torch.tanh(loc))
+
+
+def test_planner_net_and_numpy_planner_agree(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    net = PlannerNet.for_setting(5)
+    assert net.hidden == 32 and PlannerNet.for_setting(7).hidden == 64
+    ego, nb = _world()
+    obs, _ = encode_observation(ego, nb)
+    with torch.no_grad():
+        mode = net.distribution(torch.as_tensor(obs)).mode.double().numpy()
+    planner = net.to_planner(trained=True, metadata={"kinematics": "holonomic", "n_agents": 5,
+                                                     "training": {"episodes": 0}})
+    targets, alphas = planner.plan(obs)
+    np.testing.assert_allclose(targets, mode[:, :4], atol=1e-5)
+    np.testing.assert_allclose(alphas, 0.5 * mode[:, 4:] + 0.5, atol=1e-5)
+    path = planner.save(tmp_path / "holonomic-n5.npz")
+    assert path.stat().st_size < 1_000_000
+    loaded = Planner.load(path)
+    assert loaded.trained and loaded.metadata["training"] == {"episodes": 0}
+    np.testing.assert_allclose(loaded.plan(obs)[0], targets)
+    assert load_planner("holonomic", 5, directory=tmp_path).trained
+    back = PlannerNet.from_planner(loaded)
+    with torch.no_grad():
+        np.testing.assert_allclose(back(torch.as_tensor(obs)).numpy(), planner.mean(obs),
+                                   atol=1e-4)
+
+
+def test_untrained_planner_is_labelled_and_missing_weights_explain() -> None:
+    p = untrained_planner("diff-drive", 7)
+    assert not p.trained and p.label == "UNTRAINED" and p.metadata["hidden"] == 64
+    targets, alphas = p.plan(np.zeros((3, observation_size(6)), np.float32))
+    assert targets.shape == (3, 6) and np.all((alphas >= 0) & (alphas <= 1))
+    with pytest.raises(PlannerUnavailable, match="maru train"):
+        load_planner("diff-drive", 7, directory=Path("/nonexistent"))
