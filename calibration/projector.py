@@ -8,25 +8,22 @@ shifted projector is one fit away, and headings turn through the same linear par
 
 from __future__ import annotations
 
-import json
-from datetime import datetime, timezone
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import model_validator
+
+from calibration.files import CalibrationFile
 
 DEFAULT_PX_PER_UNIT = 100.0
 
 
-class ProjectorCalibration(BaseModel):
+class ProjectorCalibration(CalibrationFile):
     """px -> world affine (row-major 2x3), saved as JSON with its schema version and date."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    KIND: ClassVar[str] = "projector calibration"
+    REDO: ClassVar[str] = "recalibrate the projector (`maru calibrate projector`)"
 
-    SCHEMA_VERSION: ClassVar[int] = 1
-    version: int = 1
-    date: str = Field(default_factory=lambda: datetime.now(timezone.utc).isoformat(timespec="seconds"))
     affine: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         (1.0 / DEFAULT_PX_PER_UNIT, 0.0, 0.0),
         (0.0, 1.0 / DEFAULT_PX_PER_UNIT, 0.0),
@@ -88,20 +85,7 @@ class ProjectorCalibration(BaseModel):
         direction = np.stack([np.cos(h), np.sin(h)], axis=-1) @ np.linalg.inv(self.linear).T
         return np.rad2deg(np.arctan2(direction[..., 1], direction[..., 0]))
 
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(self.model_dump_json(indent=2) + "\n")
-
-    @classmethod
-    def load(cls, path: str | Path) -> ProjectorCalibration:
-        """Read a saved calibration; a file of another schema version is refused by name."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path}: cannot read the projector calibration ({error})") from None
-        if data.get("version") != cls.SCHEMA_VERSION:
-            raise ValueError(
-                f"{path}: projector calibration version {data.get('version')!r} is not the supported "
-                f"version {cls.SCHEMA_VERSION}; recalibrate the projector"
-            )
-        return cls.model_validate(data)
+    def residuals(self, px: np.ndarray, world: np.ndarray) -> np.ndarray:
+        """Distance in world units between mapped pixels and where they truly are, per point."""
+        mapped = self.px_to_world(np.asarray(px, dtype=np.float64).reshape(-1, 2))
+        return np.linalg.norm(mapped - np.asarray(world, dtype=np.float64).reshape(-1, 2), axis=1)

@@ -9,13 +9,12 @@ which lets batched training give every simulated robot its own coefficients.
 
 from __future__ import annotations
 
-import json
-from datetime import datetime, timezone
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from calibration.files import CalibrationFile
 
 INT8_MIN = -128
 INT8_MAX = 127
@@ -64,14 +63,12 @@ def round_to_int8(x: np.ndarray) -> np.ndarray:
     return np.clip(rounded, INT8_MIN, INT8_MAX).astype(np.int8)
 
 
-class WheelModel(BaseModel):
+class WheelModel(CalibrationFile):
     """One robot's wheel calibration, saved as JSON with its schema version and fit date."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    KIND: ClassVar[str] = "wheel calibration"
+    REDO: ClassVar[str] = "refit the robot's wheels"
 
-    SCHEMA_VERSION: ClassVar[int] = 1
-    version: int = 1
-    date: str = Field(default_factory=lambda: datetime.now(timezone.utc).isoformat(timespec="seconds"))
     robot_id: int | None = None
     a: float = Field(default=37.0, gt=0, description="mean gain at zero turn: bytes per unit/s")
     b: float = Field(default=3.7, ge=0, description="growth of the mean gain with psi^2")
@@ -114,24 +111,6 @@ class WheelModel(BaseModel):
         (a, b), *_ = np.linalg.lstsq(np.stack([v, psi**2 * v], axis=1), mean, rcond=None)
         (c, negd), *_ = np.linalg.lstsq(np.stack([psi, v * psi], axis=1), half, rcond=None)
         return cls(robot_id=robot_id, a=float(a), b=max(float(b), 0.0), c=float(c), d=max(-float(negd), 0.0))
-
-    def save(self, path: str | Path) -> None:
-        Path(path).write_text(self.model_dump_json(indent=2) + "\n")
-
-    @classmethod
-    def load(cls, path: str | Path) -> WheelModel:
-        """Read a saved calibration; a file of another schema version is refused by name."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path}: cannot read the wheel calibration ({error})") from None
-        if data.get("version") != cls.SCHEMA_VERSION:
-            raise ValueError(
-                f"{path}: wheel calibration version {data.get('version')!r} is not the supported "
-                f"version {cls.SCHEMA_VERSION}; refit the robot's wheels"
-            )
-        return cls.model_validate(data)
 
 
 DEFAULT_WHEELS = WheelModel(date="published", note="published maru fit")

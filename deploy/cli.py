@@ -31,6 +31,8 @@ COMMAND_MODULES = (
     "deploy.commands.up_cmd",
     "deploy.commands.agent_cmd",
     "deploy.commands.pose_cmd",
+    "deploy.commands.camera_cmd",
+    "deploy.commands.calibrate_cmd",
 )
 
 
