@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "deploy.commands.protocol_cmd",
     "deploy.commands.eval_cmd",
     "deploy.commands.tune_cmd",
+    "deploy.commands.train_cmd",
     "deploy.commands.demo_cmd",
     "deploy.commands.driver_cmd",
     "deploy.commands.record_cmd",

@@ -1,0 +1,177 @@
+"""Reproduce the paper's WNumMPC table on its own instance files, beside our Vanilla MPC and T-MPC.
+
+    python3 benchmarks/reproduce_wnum.py                      # everything (long: ~2,600 episodes)
+    python3 benchmarks/reproduce_wnum.py --only holonomic-n9 --episodes 20
+    python3 benchmarks/reproduce_wnum.py --planner-dir runs/h9  # planners not yet shipped
+
+Prints, per instance file: our WNumMPC, the published WNumMPC (read from
+../shared/benchmarks/README.md), our Vanilla MPC and T-MPC (success % / mean extra time, the
+published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes,
+and which of the issue's targets hold. The diff-drive file runs twice: ideal, and with the
+simulated driver's imperfections (noise, quantisation, dropouts, one period of latency,
+wheel mismatch). Baseline results are cached under --cache, keyed by file, method and setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binomtest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from maru_fleet.navigation.navigator import make_navigator  # noqa: E402
+from maru_fleet.navigation.planner import Planner, load_planner, planner_filename  # noqa: E402
+from maru_fleet.navigation.presets import default_weights  # noqa: E402
+from sim.batch import BatchSimulator  # noqa: E402
+from sim.imperfections import ImperfectionConfig  # noqa: E402
+from sim.instances import load, shared_benchmarks  # noqa: E402
+from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
+from sim.metrics import summarize  # noqa: E402
+from sim.train.randomisation import ImperfectActuation, ImperfectObserver  # noqa: E402
+
+SETS = [(f"holonomic-n{n}-{kind}", "holonomic", n, False) for n in (3, 5, 7, 9) for kind in ("random", "crossing")]
+SETS += [("maru-n7-continuous", "diff-drive", 7, False), ("maru-n7-continuous+imperfect", "diff-drive", 7, True)]
+METHODS = ("wnum", "vanilla", "tmpc")
+
+
+def published_table(readme: Path) -> dict[tuple[int, str], dict[str, tuple[float, float]]]:
+    """{(N, kind): {method: (success %, extra s)}} parsed from the shared README's table."""
+    cols = ("orca", "cadrl", "vanilla", "tmpc", "wnum")
+    table: dict[tuple[int, str], dict[str, tuple[float, float]]] = {}
+    for line in readme.read_text().splitlines():
+        m = re.match(r"\|\s*(\d+)\s*\|\s*(Random|Crossing)\s*\|(.*)\|\s*$", line)
+        if m:
+            cells = [c.strip() for c in m.group(3).split("|")]
+            table[(int(m.group(1)), m.group(2).lower())] = {
+                k: tuple(float(x) for x in c.split("/")) for k, c in zip(cols, cells)  # type: ignore[misc]
+            }
+    return table
+
+
+def mcnemar(a: np.ndarray, b: np.ndarray) -> float:
+    """Exact McNemar p-value on paired per-episode successes."""
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    return 1.0 if only_a + only_b == 0 else float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
+
+
+def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes: int | None,
+            planner: Planner | None) -> dict:
+    judge = JudgeSettings.for_kinematics(kinematics)
+    inst = load(path)
+    inst = inst.head(episodes) if episodes else inst
+    nav = make_navigator(method, kinematics, inst.robots, planner=planner,
+                         goal_tolerance=judge.goal_threshold, dt=judge.dt)
+    observer = None
+    if imperfect:
+        cfg = ImperfectionConfig()
+        observer = ImperfectObserver(cfg, inst.episodes, inst.robots, judge.dt, seed=11, randomise=False)
+        nav = ImperfectActuation(nav, cfg, kinematics, seed=12, latency=(1,))
+    t0 = time.perf_counter()
+    result = BatchSimulator(nav, kinematics, judge, observer=observer).run(inst, seed=0)
+    s = summarize(judge, inst.starts, inst.goals, result.state)
+    return {
+        "success": (result.state.outcome == SUCCESS).tolist(),
+        "success_rate": s.success_rate,
+        "collision_rate": s.collision_rate,
+        "extra": s.mean_extra_time,
+        "extra_success": s.mean_extra_time_success,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", default=None, help="instance-set names (prefix match)")
+    ap.add_argument("--episodes", type=int, default=None, help="first K episodes of each file")
+    ap.add_argument("--planner-dir", type=Path, default=None, help="planners named as load_planner expects")
+    ap.add_argument("--methods", nargs="*", default=list(METHODS))
+    ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "reproduce-cache")
+    ap.add_argument("--json", type=Path, default=None, help="write all figures here")
+    args = ap.parse_args()
+
+    bench = shared_benchmarks(ROOT)
+    if not bench.is_dir():
+        print(f"error: the paper's instance files are not at {bench}", file=sys.stderr)
+        return 2
+    published = published_table(bench / "README.md")
+    args.cache.mkdir(parents=True, exist_ok=True)
+    out: dict[str, dict] = {}
+    for name, kin, n, imperfect in SETS:
+        if args.only and not any(name.startswith(p) for p in args.only):
+            continue
+        path = bench / (name.split("+")[0] + ".npy")
+        res: dict[str, dict] = {}
+        for method in args.methods:
+            planner = None
+            digest = hashlib.sha1(json.dumps(default_weights(method, kin, n).model_dump(), sort_keys=True).encode())
+            if method == "wnum":
+                planner = (Planner.load(args.planner_dir / planner_filename(kin, n)) if args.planner_dir
+                           else load_planner(kin, n))
+                digest.update(b"".join(w.tobytes() for w in planner.weights))
+            tag = f"{method}-{digest.hexdigest()[:10]}"
+            key = args.cache / f"{name}-{tag}-{args.episodes or 'all'}.json"
+            if key.exists():
+                res[method] = json.loads(key.read_text())
+            else:
+                res[method] = run_set(method, kin, path, imperfect, args.episodes, planner)
+                key.write_text(json.dumps(res[method]))
+        kind = name.rsplit("-", 1)[-1]
+        pub = published.get((n, kind), {}).get("wnum") if kin == "holonomic" else None
+        line = f"{name:32s}"
+        for method in args.methods:
+            r = res[method]
+            line += f" | {method} {100 * r['success_rate']:5.1f}% / {r['extra']:5.2f}s"
+        if pub:
+            line += f" | published wnum {pub[0]:.0f}% / {pub[1]:.2f}s"
+        if "wnum" in res:
+            w = np.array(res["wnum"]["success"])
+            for base in ("vanilla", "tmpc"):
+                if base in res:
+                    line += f" | p(wnum vs {base}) {mcnemar(w, np.array(res[base]['success'])):.2g}"
+        print(line, flush=True)
+        out[name] = {"results": res, "published_wnum": pub}
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    print(targets(out))
+    return 0
+
+
+def targets(out: dict[str, dict]) -> str:
+    """The issue's targets, each marked ok / MISSED / not run."""
+    lines = ["targets:"]
+
+    def wnum(name: str) -> dict | None:
+        return out.get(name, {}).get("results", {}).get("wnum")
+
+    for name, entry in out.items():
+        w, pub = wnum(name), entry.get("published_wnum")
+        if w and pub:
+            ok = 100 * w["success_rate"] >= pub[0] and w["extra"] <= pub[1]
+            lines.append(f"  {name}: success >= {pub[0]:.0f}% and extra <= {pub[1]:.2f}s: {'ok' if ok else 'MISSED'}")
+        if w and name.endswith("crossing"):
+            lines.append(f"  {name}: >= 99%: {'ok' if w['success_rate'] >= 0.99 else 'MISSED'}")
+            if int(name.split("-n")[1].split("-")[0]) >= 7:
+                lines.append(f"  {name}: zero collisions: {'ok' if w['collision_rate'] == 0 else 'MISSED'}")
+                for base in ("vanilla", "tmpc"):
+                    b = out[name]["results"].get(base)
+                    if b:
+                        ahead = w["success_rate"] > b["success_rate"]
+                        lines.append(f"  {name}: ahead of {base}: {'ok' if ahead else 'MISSED'}")
+    for name, goal in (("maru-n7-continuous", 0.99), ("maru-n7-continuous+imperfect", 0.97)):
+        w = wnum(name)
+        if w:
+            lines.append(f"  {name}: >= {100 * goal:.0f}%: {'ok' if w['success_rate'] >= goal else 'MISSED'}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,91 @@
+"""`maru train`: train the winding-number Planner with PPO on the batch simulator."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def train(
+    kinematics: str = typer.Option("diff-drive", help="holonomic or diff-drive"),
+    robots: int = typer.Option(7, "--robots", "-n", help="agents per episode (one Planner per N)"),
+    iterations: int = typer.Option(
+        None, help="PPO iterations: one batch rollout and one update each [default 40; with --resume, as saved]"
+    ),
+    episodes: int = typer.Option(48, "--episodes-per-rollout", help="Random episodes simulated together per rollout"),
+    seed: int = typer.Option(0, help="same seed and settings give the same curve"),
+    out: Path = typer.Option(None, help="run directory (default runs/train-KIN-nN-sSEED)"),
+    resume: bool = typer.Option(
+        False, "--resume", help="continue the run in --out with its saved settings (only --iterations may change)"
+    ),
+    domain_randomisation: bool = typer.Option(
+        False, "--domain-randomisation", help="randomise noise, quantisation, latency, wheels, dropouts"
+    ),
+    eval_every: int = typer.Option(5, help="iterations between held-out evaluations"),
+    eval_episodes: int = typer.Option(50, help="held-out Random episodes per evaluation"),
+    lr: float = typer.Option(2e-4, help="Adam learning rate"),
+    entropy: float = typer.Option(3e-3, help="entropy bonus coefficient"),
+    minibatch: int = typer.Option(4096, help="PPO minibatch size (decisions)"),
+    ship: bool = typer.Option(False, "--ship", help="copy the finished planner into the package (loaded by default)"),
+) -> None:
+    """Train a Planner (PPO, centralised critic, Random instances); writes log.csv, curve.png, checkpoints."""
+    import torch
+    from pydantic import ValidationError
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from sim.train.ppo import PPOConfig
+    from sim.train.shipping import ship_planner
+    from sim.train.trainer import Trainer, TrainError, TrainSettings
+
+    torch.set_num_threads(1)
+    suffix = "-dr" if domain_randomisation else ""
+    out = out or Path("runs") / f"train-{kinematics}-n{robots}-s{seed}{suffix}"
+    try:
+        if resume and (out / "settings.json").exists():
+            saved = json.loads((out / "settings.json").read_text())
+            settings = TrainSettings(**{**saved, "iterations": iterations or saved["iterations"]})
+        else:
+            settings = TrainSettings(
+                kinematics=kinematics,
+                robots=robots,
+                seed=seed,
+                iterations=iterations or 40,
+                episodes_per_rollout=episodes,
+                eval_every=eval_every,
+                eval_episodes=eval_episodes,
+                domain_randomisation=domain_randomisation,
+                ppo=PPOConfig(lr=lr, entropy_coef=entropy, minibatch=minibatch),
+            )
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(str(p) for p in first["loc"])
+        typer.echo(f"error: --{field.replace('_', '-')}: {first['msg']}", err=True)
+        raise typer.Exit(2) from None
+    try:
+        trainer = Trainer(settings, out, resume=resume)
+    except TrainError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    with Progress(
+        TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total} it"),
+        TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+    ) as bar:
+        task = bar.add_task("train", total=settings.iterations, completed=trainer.iteration, status="")
+
+        def on_iteration(row: dict[str, float]) -> None:
+            status = f"train {100 * row['train_success']:.0f}%"
+            if "eval_success" in row:
+                status += f" | eval {100 * row['eval_success']:.0f}% {row['eval_extra_time']:.2f}s"
+            bar.update(task, completed=int(row["iteration"]), status=status)
+
+        path = trainer.run(on_iteration)
+    typer.echo(f"planner: {path}  (log {out / 'log.csv'}, curve {out / 'curve.png'}, {trainer.wall_s:.0f} s)")
+    if ship:
+        shipped = ship_planner(path, out)
+        typer.echo(f"shipped: {shipped}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train)

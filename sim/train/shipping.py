@@ -1,0 +1,50 @@
+"""Copy a finished planner into the package, with the settings and curve summary that produced it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from maru_fleet.navigation.planner import PLANNERS_DIR, Planner, planner_filename
+from sim.train.logbook import read_rows
+
+MAX_BYTES = 1_000_000
+
+
+def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_DIR) -> Path:
+    """Install `planner_path` as the default planner for its setting; writes NAME.json beside it."""
+    planner = Planner.load(planner_path)
+    if not planner.trained:
+        raise ValueError(f"{planner_path} is an untrained planner; train it before shipping")
+    size = Path(planner_path).stat().st_size
+    if size > MAX_BYTES:
+        raise ValueError(f"{planner_path} is {size} bytes; shipped planners must stay under {MAX_BYTES}")
+    meta = planner.metadata
+    t = meta["training"]
+    name = planner_filename(meta["kinematics"], meta["n_agents"])
+    directory.mkdir(parents=True, exist_ok=True)
+    target = directory / name
+    shutil.copyfile(planner_path, target)
+    rows = read_rows(Path(run_dir) / "log.csv") if (Path(run_dir) / "log.csv").exists() else []
+    evals = [r for r in rows if "eval_success" in r]
+    record = {
+        "file": name,
+        "bytes": size,
+        "kinematics": meta["kinematics"],
+        "n_agents": meta["n_agents"],
+        "hidden": meta.get("hidden"),
+        "training": meta.get("training"),
+        "command": " ".join(
+            [
+                f"maru train --kinematics {t['kinematics']} --robots {t['robots']} --seed {t['seed']}",
+                f"--iterations {t['iterations']} --episodes-per-rollout {t['episodes_per_rollout']}",
+                f"--lr {t['ppo']['lr']} --entropy {t['ppo']['entropy_coef']} --minibatch {t['ppo']['minibatch']}",
+                f"--eval-every {t['eval_every']} --eval-episodes {t['eval_episodes']}",
+            ]
+            + (["--domain-randomisation"] if t["domain_randomisation"] else [])
+        ),
+        "final_eval": evals[-1] if evals else None,
+    }
+    target.with_suffix(".json").write_text(json.dumps(record, indent=1) + "\n")
+    return target

@@ -1,0 +1,218 @@
+"""`maru train`: PPO training of the Planner on Random instances, with logs, checkpoints and resume.
+
+Every iteration draws its own Random instances and seeds from (seed, iteration), so a resumed
+run continues exactly as an uninterrupted one would, and the same seed and settings give the
+same curve. The held-out evaluation uses instances from a seed no training iteration uses.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from maru_fleet.navigation.navigator import make_navigator
+from maru_fleet.navigation.planner import Planner, planner_filename
+from maru_fleet.navigation.planner_net import PlannerNet
+from sim.batch import BatchSimulator, RewardSettings
+from sim.imperfections import ImperfectionConfig
+from sim.instances import generate
+from sim.judge import COLLISION, SUCCESS, JudgeSettings
+from sim.metrics import summarize
+from sim.train.critic_features import critic_size
+from sim.train.logbook import plot_curve, write_rows
+from sim.train.ppo import PPO, Critic, PPOConfig
+from sim.train.randomisation import ImperfectActuation, ImperfectObserver
+from sim.train.rollout import PlannerPolicy, RolloutRecorder, SamplingActor, to_batch
+
+log = logging.getLogger(__name__)
+
+EVAL_SEED_OFFSET = 1_000_003  # held-out instances: no training iteration draws this stream
+CHECKPOINT = "checkpoint.pt"
+LOG_CSV = "log.csv"
+CURVE_PNG = "curve.png"
+
+
+class TrainError(RuntimeError):
+    """A training run that cannot start or resume; the message says what to do."""
+
+
+class TrainSettings(BaseModel):
+    """Everything that determines a training run (recorded next to the shipped weights)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kinematics: Literal["holonomic", "diff-drive"]
+    robots: int = Field(ge=2)
+    seed: int = 0
+    iterations: int = Field(ge=1, description="PPO iterations (one rollout + update each)")
+    episodes_per_rollout: int = Field(64, ge=1, description="episodes simulated together per rollout")
+    eval_every: int = Field(5, ge=1)
+    eval_episodes: int = Field(50, ge=1)
+    log_std_init: float = -0.5
+    domain_randomisation: bool = False
+    ppo: PPOConfig = PPOConfig()
+
+    @property
+    def agent_episodes(self) -> int:
+        return self.iterations * self.episodes_per_rollout * self.robots
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+
+
+class Trainer:
+    """One training run in its own directory: checkpoint.pt, log.csv, curve.png, planner.npz."""
+
+    def __init__(self, settings: TrainSettings, out_dir: Path, resume: bool = False) -> None:
+        torch.set_num_threads(1)
+        self.settings = settings
+        self.out = Path(out_dir)
+        self.judge = JudgeSettings.for_kinematics(settings.kinematics)
+        self.radius = 0.15 if settings.kinematics == "holonomic" else 0.20
+        torch.manual_seed(_seed(settings.seed, 0, 1))
+        self.net = PlannerNet.for_setting(settings.robots, settings.log_std_init)
+        self.critic = Critic(critic_size(settings.robots), self.net.hidden)
+        self.ppo = PPO(PlannerPolicy(self.net), self.critic, settings.ppo)
+        self.rows: list[dict[str, float]] = []
+        self.iteration = 0
+        self.wall_s = 0.0
+        ckpt = self.out / CHECKPOINT
+        if resume:
+            if not ckpt.exists():
+                raise TrainError(f"--resume: no checkpoint at {ckpt}; start without --resume")
+            self._load(ckpt)
+        elif ckpt.exists():
+            raise TrainError(f"{self.out} already holds a run; pass --resume to continue it or pick another --out")
+
+    def _load(self, path: Path) -> None:
+        state = torch.load(path, weights_only=False)
+        saved = TrainSettings.model_validate(state["settings"])
+        if saved.model_dump(exclude={"iterations"}) != self.settings.model_dump(exclude={"iterations"}):
+            raise TrainError(f"{path} was written with other settings; resume with the same ones or a new --out")
+        self.net.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.ppo.load_state_dict(state["ppo"])
+        self.iteration = int(state["iteration"])
+        self.wall_s = float(state["wall_s"])
+        self.rows = list(state["rows"])
+
+    def _save(self) -> None:
+        tmp = self.out / (CHECKPOINT + ".tmp")
+        torch.save(
+            {
+                "settings": self.settings.model_dump(),
+                "actor": self.net.state_dict(),
+                "critic": self.critic.state_dict(),
+                "ppo": self.ppo.state_dict(),
+                "iteration": self.iteration,
+                "wall_s": self.wall_s,
+                "rows": self.rows,
+            },
+            tmp,
+        )
+        tmp.replace(self.out / CHECKPOINT)
+        write_rows(self.out / LOG_CSV, self.rows)
+
+    def _simulator(self, planner: object, episodes: int, seed: int) -> BatchSimulator:
+        s = self.settings
+        navigator = make_navigator(
+            "wnum", s.kinematics, s.robots, planner=planner,
+            goal_tolerance=self.judge.goal_threshold, dt=self.judge.dt,
+        )
+        observer = None
+        if s.domain_randomisation:
+            cfg = ImperfectionConfig()
+            observer = ImperfectObserver(cfg, episodes, s.robots, self.judge.dt, _seed(seed, 1), randomise=True)
+            navigator = ImperfectActuation(navigator, cfg, s.kinematics, _seed(seed, 2), latency=(1, 2))
+        return BatchSimulator(
+            navigator, s.kinematics, self.judge, planning_radius=self.radius,
+            observer=observer, rewards=RewardSettings(radius=self.radius),
+        )
+
+    def planner(self) -> Planner:
+        """The current deterministic Planner, with the settings that produced it."""
+        meta = {
+            "kinematics": self.settings.kinematics,
+            "n_agents": self.settings.robots,
+            "training": {
+                **self.settings.model_dump(),
+                "iterations_done": self.iteration,
+                "agent_episodes_done": self.iteration * self.settings.episodes_per_rollout * self.settings.robots,
+                "wall_s": round(self.wall_s, 1),
+            },
+        }
+        return self.net.to_planner(trained=self.iteration > 0, metadata=meta)
+
+    def evaluate(self, episodes: int | None = None) -> dict[str, float]:
+        """Deterministic Planner on held-out Random instances."""
+        s = self.settings
+        inst = generate("random", episodes or s.eval_episodes, s.robots, s.kinematics, _seed(s.seed, EVAL_SEED_OFFSET))
+        sim = self._simulator(self.planner(), inst.episodes, _seed(s.seed, EVAL_SEED_OFFSET, 1))
+        result = sim.run(inst, seed=_seed(s.seed, EVAL_SEED_OFFSET, 2))
+        summary = summarize(self.judge, inst.starts, inst.goals, result.state)
+        return {
+            "eval_success": summary.success_rate,
+            "eval_collision": summary.collision_rate,
+            "eval_extra_time": summary.mean_extra_time,
+        }
+
+    def iterate(self) -> dict[str, float]:
+        """One rollout on fresh Random instances and one PPO update."""
+        s = self.settings
+        it = self.iteration
+        t0 = time.perf_counter()
+        torch.manual_seed(_seed(s.seed, it, 2))
+        inst = generate("random", s.episodes_per_rollout, s.robots, s.kinematics, _seed(s.seed, it, 3))
+        actor = SamplingActor(self.net)
+        sim = self._simulator(actor, inst.episodes, _seed(s.seed, it, 4))
+        recorder = RolloutRecorder(actor, inst.goals, s.ppo.gamma, sim.navigator.config.plan_period, self.judge.timeout_steps)
+        sim.hooks.append(recorder)
+        result = sim.run(inst, seed=_seed(s.seed, it, 5))
+        rollout = recorder.rollout()
+        batch = to_batch(rollout, self.critic, s.ppo.gae_lambda)
+        stats = self.ppo.update(batch, torch.Generator().manual_seed(_seed(s.seed, it, 6)))
+        self.iteration += 1
+        self.wall_s += time.perf_counter() - t0
+        outcome = result.state.outcome
+        row: dict[str, float] = {
+            "iteration": self.iteration,
+            "agent_episodes": self.iteration * s.episodes_per_rollout * s.robots,
+            "decisions": len(batch),
+            "train_success": float((outcome == SUCCESS).mean()),
+            "train_collision": float((outcome == COLLISION).mean()),
+            "train_mean_reward": rollout.reward_sum / rollout.agent_episodes,
+            **stats,
+        }
+        if self.iteration % s.eval_every == 0:
+            t1 = time.perf_counter()
+            row.update(self.evaluate())
+            self.wall_s += time.perf_counter() - t1
+        row["wall_s"] = round(self.wall_s, 2)
+        return row
+
+    def run(self, on_iteration: Callable[[dict[str, float]], None] | None = None) -> Path:
+        """Train to `iterations`, checkpointing every iteration; returns the planner file."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "settings.json").write_text(json.dumps(self.settings.model_dump(), indent=1) + "\n")
+        title = f"{self.settings.kinematics} N={self.settings.robots}"
+        while self.iteration < self.settings.iterations:
+            row = self.iterate()
+            self.rows.append(row)
+            self._save()
+            if "eval_success" in row:
+                plot_curve(self.rows, self.out / CURVE_PNG, title)
+            log.info("%s it %d/%d: %s", title, self.iteration, self.settings.iterations,
+                     ", ".join(f"{k} {v:.4g}" for k, v in row.items() if k != "iteration"))
+            if on_iteration is not None:
+                on_iteration(row)
+        plot_curve(self.rows, self.out / CURVE_PNG, title)
+        return self.planner().save(self.out / planner_filename(self.settings.kinematics, self.settings.robots))

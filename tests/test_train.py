@@ -1,0 +1,210 @@
+"""Training on the real batch simulator and Navigator: rollout bookkeeping, seeds, resume, shipping, CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import typer
+from typer.testing import CliRunner
+
+from deploy.commands import train_cmd
+from maru_fleet.navigation.navigator import make_navigator
+from maru_fleet.navigation.planner import Planner, PlannerUnavailable, load_planner
+from maru_fleet.navigation.planner_net import PlannerNet
+from maru_fleet.navigation.state import world_to_batches
+from sim.batch import BatchSimulator, RewardSettings, WorldState
+from sim.imperfections import ImperfectionConfig, ideal
+from sim.instances import generate
+from sim.judge import JudgeSettings
+from sim.train.ppo import PPOConfig
+from sim.train.randomisation import ImperfectActuation, ImperfectObserver
+from sim.train.rollout import RolloutRecorder, SamplingActor, to_batch
+from sim.train.shipping import ship_planner
+from sim.train.trainer import Trainer, TrainError, TrainSettings
+
+torch.set_num_threads(1)
+
+
+def tiny(**kw) -> TrainSettings:
+    base = dict(kinematics="holonomic", robots=3, iterations=2, episodes_per_rollout=2, eval_every=2, eval_episodes=1)
+    base.update(kw)
+    return TrainSettings(**base)
+
+
+def recorded_rollout(gamma: float, episodes: int = 6, seed: int = 1):
+    """One sampled rollout of N = 3 holonomic Random episodes, plus a plain per-step reward tally."""
+    torch.manual_seed(seed)
+    judge = JudgeSettings.for_kinematics("holonomic")
+    inst = generate("random", episodes, 3, "holonomic", seed)
+    actor = SamplingActor(PlannerNet.for_setting(3, log_std_init=-0.5))
+    nav = make_navigator("wnum", "holonomic", 3, planner=actor, goal_tolerance=judge.goal_threshold)
+    recorder = RolloutRecorder(actor, inst.goals, gamma, nav.config.plan_period, judge.timeout_steps)
+    tally = np.zeros((episodes, 3))
+    done = np.zeros((episodes, 3), bool)
+    replans = np.zeros((episodes, 3), int)
+
+    def reference(rec) -> None:
+        live = ~done[rec.episodes]
+        replans[rec.episodes] += (rec.decision.replanned.reshape(-1, 3) & live)
+        tally[rec.episodes] += np.where(live, rec.rewards, 0.0)
+        done[rec.episodes] |= rec.reached | (rec.outcome != 0)[:, None]
+
+    sim = BatchSimulator(nav, "holonomic", judge, hooks=[recorder, reference], rewards=RewardSettings())
+    result = sim.run(inst, seed=seed)
+    return recorder.rollout(), tally, replans, result
+
+
+def test_rollout_files_every_replan_and_every_reward():
+    rollout, tally, replans, result = recorded_rollout(gamma=1.0)
+    per_agent = rollout.valid.sum(axis=0).reshape(-1, 3)
+    np.testing.assert_array_equal(per_agent, replans)
+    # decisions of one agent are contiguous from row 0
+    first_gap = np.argmin(rollout.valid, axis=0)
+    assert all(not rollout.valid[g:, c].any() for c, g in enumerate(first_gap) if g > 0)
+    # with gamma = 1 the decisions' rewards add up to the agent's per-step rewards
+    np.testing.assert_allclose(rollout.reward.sum(axis=0).reshape(-1, 3), tally, atol=1e-9)
+    # exactly the last decision of each agent has no successor; arrivals and collisions are terminal
+    last = per_agent.ravel() - 1
+    cols = np.arange(rollout.valid.shape[1])
+    assert (rollout.cont[last, cols] == 0).all()
+    assert (rollout.cont[rollout.valid].sum() == rollout.valid.sum() - len(cols))
+    reached = result.state.reached.ravel()
+    assert (rollout.discount[last[reached], cols[reached]] == 0).all()
+
+
+def test_discount_spans_the_control_steps_between_decisions():
+    rollout, *_ = recorded_rollout(gamma=0.9)
+    middle = (rollout.cont > 0) & rollout.valid
+    # a full Planner period (5 steps) discounts by exactly gamma; the first one may be shorter
+    assert np.isclose(rollout.discount[1:][middle[1:]], 0.9).all()
+    assert ((rollout.discount[0][middle[0]] <= 1.0) & (rollout.discount[0][middle[0]] >= 0.9 - 1e-12)).all()
+
+
+def test_to_batch_flattens_valid_decisions():
+    rollout, *_ = recorded_rollout(gamma=0.95, episodes=3)
+    from sim.train.critic_features import critic_size
+    from sim.train.ppo import Critic
+
+    batch = to_batch(rollout, Critic(critic_size(3), 8), 0.9)
+    assert len(batch) == int(rollout.valid.sum())
+    assert torch.isfinite(batch.advantage).all() and torch.isfinite(batch.log_prob).all()
+
+
+def test_same_seed_same_curve_and_resume_continues_exactly(tmp_path):
+    a = Trainer(tiny(), tmp_path / "a")
+    a.run()
+    b = Trainer(tiny(iterations=1), tmp_path / "b")
+    b.run()
+    b = Trainer(tiny(iterations=2), tmp_path / "b", resume=True)  # as after an interruption
+    b.run()
+    c = Trainer(tiny(seed=5, iterations=1), tmp_path / "c")
+    c.run()
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+    assert strip(a.rows) == strip(b.rows)
+    assert strip(a.rows[:1]) != strip(c.rows)
+    for pa, pb in zip(a.net.parameters(), b.net.parameters()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+    assert "eval_success" in a.rows[-1]
+    for name in ("log.csv", "curve.png", "checkpoint.pt", "holonomic-n3.npz"):
+        assert (tmp_path / "a" / name).exists()
+
+
+def test_refuses_to_clobber_or_resume_mismatched_runs(tmp_path):
+    Trainer(tiny(iterations=1, episodes_per_rollout=1), tmp_path / "r").run()
+    with pytest.raises(TrainError, match="--resume"):
+        Trainer(tiny(iterations=1, episodes_per_rollout=1), tmp_path / "r")
+    with pytest.raises(TrainError, match="other settings"):
+        Trainer(tiny(iterations=1, episodes_per_rollout=3), tmp_path / "r", resume=True)
+    with pytest.raises(TrainError, match="no checkpoint"):
+        Trainer(tiny(), tmp_path / "none", resume=True)
+
+
+def test_shipped_planner_loads_for_its_setting_only(tmp_path):
+    trainer = Trainer(tiny(iterations=1, eval_every=5), tmp_path / "run")
+    path = trainer.run()
+    shipped = ship_planner(path, tmp_path / "run", directory=tmp_path / "planners")
+    assert shipped.stat().st_size < 1_000_000
+    planner = load_planner("holonomic", 3, directory=tmp_path / "planners")
+    assert planner.trained and planner.metadata["training"]["seed"] == 0
+    assert (tmp_path / "planners" / "holonomic-n3.json").exists()
+    obs = np.zeros((2, 5 + 7 * 2), np.float32)
+    np.testing.assert_allclose(planner.plan(obs)[0], Planner.load(path).plan(obs)[0])
+    with pytest.raises(PlannerUnavailable, match="N=5"):
+        load_planner("holonomic", 5, directory=tmp_path / "planners")
+
+
+def test_train_command_runs_and_reports_errors_in_one_line(tmp_path):
+    app = typer.Typer()
+    train_cmd.register(app)
+    app.command("noop")(lambda: None)  # keep `train` a named subcommand
+    runner = CliRunner()
+    args = ["train", "--kinematics", "holonomic", "-n", "3", "--iterations", "1", "--episodes-per-rollout", "1",
+            "--eval-episodes", "2", "--out", str(tmp_path / "cli")]
+    ok = runner.invoke(app, args)
+    assert ok.exit_code == 0, ok.output
+    assert (tmp_path / "cli" / "holonomic-n3.npz").exists()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "--resume" in again.output and "Traceback" not in again.output
+    more = runner.invoke(app, ["train", "--resume", "--iterations", "2", "--out", str(tmp_path / "cli")])
+    assert more.exit_code == 0, more.output
+    assert len((tmp_path / "cli" / "log.csv").read_text().splitlines()) == 3  # header + 2 iterations
+    bad = runner.invoke(app, ["train", "--kinematics", "tank", "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and len(bad.output.strip().splitlines()) == 1
+
+
+def test_actuation_latency_delays_commands_by_whole_periods():
+    pos = np.array([[[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]]])
+    goal = -pos
+    ego, nb = world_to_batches(pos, np.zeros_like(pos), np.zeros((1, 3)), np.full((1, 3), 0.15), goal)
+    direct = make_navigator("vanilla", "holonomic", 3)
+    direct.reset(3, np.random.default_rng(0))
+    u = direct.step(ego, nb).controls
+    delayed = ImperfectActuation(make_navigator("vanilla", "holonomic", 3), ideal(), "holonomic", seed=0, latency=(2,))
+    delayed.reset(3, np.random.default_rng(0))
+    out = [delayed.step(ego, nb).controls for _ in range(4)]
+    np.testing.assert_allclose(out[0], 0.0)
+    np.testing.assert_allclose(out[1], 0.0)
+    np.testing.assert_allclose(out[2], u)
+    np.testing.assert_allclose(out[3], u)
+
+
+def test_wheel_mismatch_changes_diff_drive_motion_only_when_configured():
+    pos = np.array([[[0.0, 0.0], [1.5, 0.0], [0.0, 1.5]]])
+    ego, nb = world_to_batches(pos, np.zeros_like(pos), np.zeros((1, 3)), np.full((1, 3), 0.2), -pos)
+    outs = []
+    for cfg in (ideal(), ImperfectionConfig(mean_gain_std=0.3, turn_gain_std=0.3)):
+        act = ImperfectActuation(make_navigator("vanilla", "diff-drive", 3), cfg, "diff-drive", seed=3, latency=(0,))
+        act.reset(3, np.random.default_rng(0))
+        outs.append(act.step(ego, nb).controls)
+    direct = make_navigator("vanilla", "diff-drive", 3)
+    direct.reset(3, np.random.default_rng(0))
+    u = direct.step(ego, nb).controls
+    np.testing.assert_allclose(outs[0], u, atol=0.06)  # only int8 wheel-byte rounding
+    assert np.abs(outs[1] - u).max() > 0.1
+
+
+def test_observer_quantises_and_holds_poses_through_dropouts():
+    world = WorldState(np.array([[[0.123456, -0.5], [1.0, 1.0]]]), np.zeros((1, 2, 2)), np.zeros((1, 2)))
+    cfg = ImperfectionConfig(position_noise_px=0.0, dropout_rate_hz=0.0)
+    seen = ImperfectObserver(cfg, 1, 2, 0.1, seed=0, randomise=False).observe(1, np.array([0]), world)
+    np.testing.assert_allclose(seen.pos * 100, np.rint(seen.pos * 100))
+    np.testing.assert_allclose(seen.pos, world.pos, atol=0.005)
+    always = ImperfectionConfig(dropout_rate_hz=1e6, dropout_s=(5.0, 5.0), position_noise_px=0.0)
+    obs = ImperfectObserver(always, 1, 2, 0.1, seed=0, randomise=False)
+    first = obs.observe(1, np.array([0]), world)
+    moved = WorldState(world.pos + 1.0, world.vel, world.heading)
+    second = obs.observe(2, np.array([0]), moved)
+    np.testing.assert_allclose(second.pos, first.pos)
+
+
+def test_domain_randomised_training_runs(tmp_path):
+    trainer = Trainer(tiny(kinematics="diff-drive", iterations=1, episodes_per_rollout=2, domain_randomisation=True,
+                           eval_every=5), tmp_path / "dr")
+    row = trainer.iterate()
+    assert row["decisions"] > 0 and np.isfinite(row["policy_loss"])
+
+
+def test_ppo_settings_validate():
+    with pytest.raises(ValueError):
+        PPOConfig(clip=0.0)
