@@ -49,6 +49,22 @@ def snapshot_batches(
     return ego, nb
 
 
+def assume_standing(snapshot: FleetSnapshot, me: int, stale_after: float) -> FleetSnapshot:
+    """Others whose reports stopped (stale or lost) as standing where last seen, not as gone.
+
+    A robot whose reports stop is stopped by its own agent, so where it was last seen is where
+    it stands; dropping it, or extrapolating its last velocity, would steer others into it.
+    """
+    if not any(r.robot_id != me and (r.lost or r.age > stale_after) for r in snapshot.robots):
+        return snapshot
+    robots = [
+        r.model_copy(update={"vx": 0.0, "vy": 0.0, "lost": False})
+        if r.robot_id != me and (r.lost or r.age > stale_after) else r
+        for r in snapshot.robots
+    ]
+    return snapshot.model_copy(update={"robots": robots})
+
+
 class TimedPlanner:
     """Wraps a planner to measure its share of a decision step, so Plan reports both parts."""
 
@@ -138,7 +154,8 @@ class AgentCore:
         if np.hypot(me.x - self.goal.x, me.y - self.goal.y) < self.goal_tolerance:
             return self.stop("at-goal", now, age)
         m = self.max_neighbours if self.max_neighbours is not None else max(len(snapshot.robots) - 1, 1)
-        ego, nb = snapshot_batches(snapshot, me, (self.goal.x, self.goal.y), m)
+        seen = assume_standing(snapshot, self.robot_id, self.stale_after)
+        ego, nb = snapshot_batches(seen, me, (self.goal.x, self.goal.y), m)
         started = time.perf_counter()
         decision = self.navigator.step(ego, nb)
         elapsed_ms = (time.perf_counter() - started) * 1e3

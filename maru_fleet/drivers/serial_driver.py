@@ -28,6 +28,9 @@ from maru_fleet.messages import ROBOT_ID_MAX, ROBOT_ID_MIN, RobotStatus
 log = logging.getLogger(__name__)
 
 READ_TIMEOUT_S = 0.05
+DROP_LOG_EVERY = 100  # implausible reports: the first one, then every hundredth
+DROP_LOG_GROWTH = 10  # line damage: the first of a kind, then each time its count has grown tenfold
+MAX_HEADING_DEG = 360  # a report of more than one turn is not a heading: refused, counted
 
 
 class SerialDriverConfig(BaseModel):
@@ -63,6 +66,7 @@ class CradlePort:
         self._driver = driver
         self._config = driver.config
         self._decoder = StreamDecoder()
+        self._drops_logged: dict[str, int] = {}
         self._serial: serial.Serial | None = None
         self._asked_at = 0.0
         self._down_since = time.monotonic()
@@ -146,6 +150,15 @@ class CradlePort:
                 self._query_ids()
             self._read_once()
 
+    def _log_drops(self) -> None:
+        """A noisy line costs one log line per kind of damage (then one per tenfold count), not one per frame."""
+        for reason, count in self._decoder.dropped.items():
+            logged = self._drops_logged.get(reason, 0)
+            if count > 0 and (logged == 0 or count >= logged * DROP_LOG_GROWTH):
+                self._drops_logged[reason] = count
+                unit = "bytes" if reason == "garbage_bytes" else "frames"
+                log.warning("cradle %s: skipped %s on the serial line (%d %s so far)", self.path, reason, count, unit)
+
     def _query_ids(self) -> None:
         self._asked_at = time.monotonic()
         self.write(encode(QueryIds()))
@@ -163,6 +176,7 @@ class CradlePort:
         if data:
             for packet in self._decoder.feed(data):
                 self._driver._on_packet(self, packet)
+            self._log_drops()
         if self.served is None and time.monotonic() - self._asked_at > self._config.id_timeout_s:
             log.warning("cradle %s has not named its robots after %.1f s: asking again", self.path, self._config.id_timeout_s)
             self._query_ids()
@@ -181,6 +195,7 @@ class SerialDriver:
         self.core = DriverCore(bus, self.gate, self.clock, self._write)
         self.statuses = 0
         self.unrouted = 0
+        self.implausible = 0
         self._routes: dict[int, CradlePort] = {}
         self._publishers: dict[int, Publisher[RobotStatus]] = {}
         self._lock = threading.Lock()
@@ -237,6 +252,14 @@ class SerialDriver:
     def _on_status(self, port: CradlePort, status: Status) -> None:
         t = self.clock.now()
         robot_id = status.robot_id
+        if abs(status.heading_deg) > MAX_HEADING_DEG:
+            self.implausible += 1
+            if self.implausible == 1 or self.implausible % DROP_LOG_EVERY == 0:
+                log.warning(
+                    "robot %d: refused a report with heading %d degrees, beyond one turn (implausible, %d so far)",
+                    robot_id, status.heading_deg, self.implausible,
+                )
+            return
         if self.config.robots and robot_id not in self.config.robots:
             if robot_id not in self._ignored:
                 self._ignored.add(robot_id)

@@ -1,0 +1,137 @@
+"""Malformed, oversized, wrong-version and ill-shaped Zenoh payloads on every fleet topic.
+
+The flood is published raw (not through the Bus, which refuses to send such things) by a
+stranger on the fleet's router while an episode runs and after it ends.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from bus_helpers import sample_messages
+from fault_helpers import SimStack, drop_lines, moving, record
+from maru_fleet.bus import BusConfig
+from maru_fleet.messages import (
+    CameraDetections, Clock, EStop, FleetSnapshot, Goal, Plan, RobotStatus, WheelCommand,
+)
+from sim.sim_topics import SimPose, SimTeleport
+
+pytestmark = pytest.mark.timeout(120)
+
+START = np.array([[-1.0, 1.0], [0.0, 1.0], [1.0, 1.0]])
+GOALS = START * [1, -1]
+ROUND_S = 0.05
+OVERSIZED_EVERY = 20  # rounds; each oversized payload is 1.2 MB
+KINDS = ("malformed", "invalid", "version", "oversized")
+
+
+def bad_payloads(model: object) -> dict[str, bytes]:
+    """One payload of each refused kind for a topic carrying `model`'s type."""
+    newer = json.loads(model.model_dump_json())
+    newer["v"] = model.SCHEMA_VERSION + 1
+    return {
+        "malformed": b'\xff\xfd{"v": 1, "robot_id": ',
+        "invalid": b'{"v": 1, "unexpected": [1, 2, 3]}',
+        "version": json.dumps(newer).encode(),
+        "oversized": b"[" + b"0," * 600_000 + b"0]",
+    }
+
+
+def topics(keys, robots: list[int]) -> dict[str, object]:
+    samples = sample_messages()
+    teleport = SimTeleport(poses=[SimPose(robot_id=1, x=0.0, y=0.0)], t=1.0)
+    table: dict[str, object] = {}
+    for rid in robots:
+        table[keys.status(rid)] = samples[RobotStatus]
+        table[keys.wheels(rid)] = samples[WheelCommand]
+        table[keys.goal(rid)] = samples[Goal]
+        table[keys.plan(rid)] = samples[Plan]
+    table.update({
+        keys.fleet_states: samples[FleetSnapshot], keys.estop: samples[EStop],
+        keys.estop_release: samples[EStop], keys.clock: samples[Clock], keys.sim_teleport: teleport,
+        keys.detections("top"): samples[CameraDetections],
+    })
+    return table
+
+
+class Flood:
+    """A stranger's session putting every bad kind on every topic, round after round."""
+
+    def __init__(self, stack: SimStack) -> None:
+        config = BusConfig(prefix=stack.lab.prefix, connect=(stack.endpoint,)).to_zenoh()
+        self.session = zenoh.open(config)
+        self.payloads = {key: bad_payloads(model) for key, model in topics(stack.bus.keys, stack.lab.robot_ids).items()}
+        self.sent = dict.fromkeys(KINDS, 0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        rounds = 0
+        while not self._stop.wait(ROUND_S):
+            for key, kinds in self.payloads.items():
+                for kind, data in kinds.items():
+                    if kind == "oversized" and rounds % OVERSIZED_EVERY:
+                        continue
+                    self.session.put(key, data)
+                    self.sent[kind] += 1
+            rounds += 1
+
+    def __enter__(self) -> Flood:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.session.close()
+
+
+def heard_by(stack: SimStack) -> dict[str, list[str]]:
+    """Which flooded keys each child subscribes to, so must have refused."""
+    keys, robots = stack.bus.keys, stack.lab.robot_ids
+    out = {
+        "driver": [keys.wheels(r) for r in robots] + [keys.estop, keys.estop_release, keys.sim_teleport],  # the sim keeps time itself
+        "pose": [keys.status(r) for r in robots] + [keys.wheels(r) for r in robots] + [keys.clock],
+    }
+    for r in robots:
+        out[f"agent-{r}"] = [keys.goal(r), keys.estop, keys.estop_release, keys.clock, keys.fleet_states]
+    return out
+
+
+def test_bad_payloads_on_every_topic_are_refused_logged_once_and_move_no_robot(sim_stack: SimStack) -> None:
+    """Promise: every process keeps running through a flood of malformed, oversized,
+    wrong-version and ill-shaped payloads on every topic; each kind is logged once with a count
+    (then once per hundred); the episode still succeeds and robots at rest do not move."""
+    sim_stack.ready()
+    sim_stack.place(START, facing=GOALS)
+    before = sim_stack.restarts()
+    with Flood(sim_stack) as flood:
+        result = sim_stack.episode(GOALS)
+        settled = sim_stack.clock.now() + 1.0  # at their goals: the agents hold the wheels at zero
+        time.sleep(2.5)
+    assert result.verdict == "success", (result.verdict, result.elapsed)
+    assert sim_stack.restarts() == before, "a process restarted during the flood"
+    assert all(sim_stack.supervisor.running(name) for name in sim_stack.names)
+    idle = [m for m in sim_stack.truth.since(settled) if m.t < settled + 1.0]
+    assert idle and not any(moving(m, r) for m in idle for r in sim_stack.lab.robot_ids), "a robot at rest moved"
+    assert flood.sent["malformed"] > 100, flood.sent
+    logged = 0
+    for child, keys in heard_by(sim_stack).items():
+        text = sim_stack.log(child)
+        for key in keys:
+            for kind in KINDS:
+                lines = drop_lines(text, key, kind)
+                counts = [int(re.search(r", (\d+) so far\)", line)[1]) for line in lines]
+                assert counts[:1] == [1], f"{child} did not log its first {kind} payload on {key}"
+                assert all(c % 100 == 0 for c in counts[1:]), f"{child} logged {kind} on {key} too often: {counts}"
+                logged += len(lines)
+    record("bad Zenoh payloads on every topic", "payloads refused (sent)", f"{sum(flood.sent.values())}")
+    record("bad Zenoh payloads on every topic", "log lines for them, all processes", f"{logged}")
+    record("bad Zenoh payloads on every topic", "episodes lost / robots moved at rest", "0 / 0")
