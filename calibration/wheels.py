@@ -74,6 +74,9 @@ class WheelModel(CalibrationFile):
     b: float = Field(default=3.7, ge=0, description="growth of the mean gain with psi^2")
     c: float = Field(default=5.2, gt=0, description="turn gain at rest: bytes per rad/s")
     d: float = Field(default=3.0, ge=0, description="loss of turn gain with forward speed")
+    imbalance: float = Field(
+        default=0.0, gt=-0.5, lt=0.5, description="right/left asymmetry e: the right wheel runs at 1 + e, the left at 1 - e"
+    )
     note: str = ""
 
     @property
@@ -81,8 +84,9 @@ class WheelModel(CalibrationFile):
         return np.array([self.a, self.b, self.c, self.d])
 
     def speeds(self, v: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous right and left wheel speeds in byte units."""
-        return wheel_speeds(v, psi, self.coeffs)
+        """Continuous right and left wheel bytes (the imbalance compensated) in byte units."""
+        right, left = wheel_speeds(v, psi, self.coeffs)
+        return right / (1.0 + self.imbalance), left / (1.0 - self.imbalance)
 
     def to_bytes(self, v: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Right and left wheel bytes (int8), rounded and clamped."""
@@ -91,6 +95,8 @@ class WheelModel(CalibrationFile):
 
     def to_motion(self, right: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v, psi) that these wheel bytes produce on this robot."""
+        right = np.asarray(right, dtype=np.float64) * (1.0 + self.imbalance)
+        left = np.asarray(left, dtype=np.float64) * (1.0 - self.imbalance)
         return wheel_motion(right, left, self.coeffs)
 
     @classmethod

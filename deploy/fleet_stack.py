@@ -1,4 +1,4 @@
-"""The whole live fleet from one lab configuration: router, driver, pose server, one agent per robot.
+"""The whole live fleet from one lab configuration: router, driver, pose server, cameras, one agent per robot.
 
 `maru up`, `maru demo` and the stack tests all bring the fleet up through `Fleet`, so the
 process layout, the order of start-up and the way it stops (e-stop first, then every child,
@@ -47,12 +47,29 @@ def children(lab: LabConfig, lab_file: Path, endpoint: str, skip_agents: Sequenc
     else:
         driver = [ChildSpec("driver", command_argv(drivers, "driver", "sim", *common))]
     pose = ChildSpec("pose", command_argv("deploy.commands.pose_cmd", "pose", *common))
+    cameras = [
+        ChildSpec(f"camera-{c.name}", command_argv("deploy.commands.camera_cmd", "camera", "--name", c.name, *common))
+        for c in lab.cameras
+    ]
     agents = [
         ChildSpec(f"agent-{rid}", command_argv("deploy.commands.agent_cmd", "agent", "--robot", str(rid), *common))
         for rid in lab.robot_ids
         if rid not in skip_agents
     ]
-    return [*driver, pose, *agents]
+    return [*driver, pose, *cameras, *agents]
+
+
+def with_sim_camera_files(lab: LabConfig, directory: Path) -> LabConfig:
+    """Simulated cameras without calibration files get the simulated camera's true ones, saved in `directory`."""
+    from sim.camera_feed import write_true_calibration
+
+    cameras = []
+    for camera in lab.cameras:
+        if camera.simulated and camera.table is None:
+            intrinsics, table = write_true_calibration(directory, camera.name)
+            camera = camera.model_copy(update={"intrinsics": intrinsics, "table": table})
+        cameras.append(camera)
+    return lab.model_copy(update={"cameras": cameras})
 
 
 class Fleet:
@@ -64,10 +81,10 @@ class Fleet:
         from maru_fleet.bus import Bus, BusConfig
         from maru_fleet.clock import FleetClock
 
-        self.lab = lab
         self.skip_agents = list(skip_agents)
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.lab = lab = with_sim_camera_files(lab, self.run_dir / "calibration")
         self.lab_file = self.run_dir / "lab.yaml"
         self.lab_file.write_text(yaml.safe_dump(lab.model_dump(mode="json"), sort_keys=False))
         self.endpoint = local_endpoint(lab.router)

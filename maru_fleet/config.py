@@ -33,6 +33,88 @@ class RobotConfig(_Strict):
     id: int = Field(ge=ROBOT_ID_MIN, le=ROBOT_ID_MAX)
     cradle: str | None = Field(default=None, description="serial port of the cradle serving it")
     wheels: Path | None = Field(default=None, description="wheel calibration file; default fit if absent")
+    marker: int | None = Field(default=None, ge=0, description="ArUco marker id on its top; default: the robot id")
+
+    @property
+    def marker_id(self) -> int:
+        return self.id if self.marker is None else self.marker
+
+
+SIM_CAMERA_SOURCE = "sim"
+
+
+class CameraConfig(_Strict):
+    """One overhead camera of the fallback tracker and the calibration that maps it to the table."""
+
+    name: str = Field(default="top", pattern=r"^[A-Za-z0-9_-]+$", description="camera name in the key space")
+    source: str = Field(default="0", description="device index, video file, or 'sim' (rendered from simulated truth)")
+    dictionary: str = "4X4_50"
+    intrinsics: Path | None = Field(default=None, description="camera calibration (maru calibrate camera)")
+    table: Path | None = Field(default=None, description="camera-to-table calibration (maru calibrate table)")
+    fps: float = Field(default=8.0, gt=0, le=120, description="frames per second for files and the sim camera")
+    marker_size: float | None = Field(
+        default=0.18, gt=0, description="outer side of the robots' markers, world units (null: not checked)"
+    )
+
+    @property
+    def simulated(self) -> bool:
+        return self.source == SIM_CAMERA_SOURCE
+
+    @model_validator(mode="after")
+    def _real_needs_calibration(self) -> CameraConfig:
+        if not self.simulated and (self.intrinsics is None or self.table is None):
+            raise ValueError(
+                f"camera {self.name!r} needs intrinsics and table calibration files "
+                "(maru calibrate camera / maru calibrate table); only source 'sim' may omit them"
+            )
+        return self
+
+
+def _parse_ids(text: str) -> list[int]:
+    ids: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if "-" in part[1:]:
+            lo, hi = part.split("-", 1)
+            ids.extend(range(int(lo), int(hi) + 1))
+        elif part:
+            ids.append(int(part))
+    return ids
+
+
+class Occlusion(_Strict):
+    """Simulated driver: robots, or a region of the table, where the pattern cannot be read."""
+
+    robots: list[int] = Field(default_factory=list)
+    region: tuple[float, float, float, float] | None = Field(
+        default=None, description="xmin, xmax, ymin, ymax in world units"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_text(cls, value: object) -> object:
+        """'2,5' or '1-2' (robot ids) or 'XMIN:XMAX,YMIN:YMAX' (a region), as --occlude takes it."""
+        if not isinstance(value, str):
+            return value
+        text = value.strip()
+        try:
+            if ":" in text:
+                xs, ys = text.split(",")
+                (x0, x1), (y0, y1) = (tuple(float(v) for v in part.split(":")) for part in (xs, ys))
+                return {"region": (x0, x1, y0, y1)}
+            return {"robots": _parse_ids(text)}
+        except ValueError:
+            raise ValueError(
+                f"occlusion {value!r}: give robot ids (2,5 or 1-2) or a region XMIN:XMAX,YMIN:YMAX (e.g. -4:-1,-2.6:2.6)"
+            ) from None
+
+    @model_validator(mode="after")
+    def _sane(self) -> Occlusion:
+        if self.region is not None and not (self.region[0] < self.region[1] and self.region[2] < self.region[3]):
+            raise ValueError("occlusion region needs xmin < xmax and ymin < ymax")
+        return self
+
+    def __bool__(self) -> bool:
+        return bool(self.robots) or self.region is not None
 
 
 class TableBounds(_Strict):
@@ -73,6 +155,10 @@ class SimConfig(_Strict):
         description="rehearse the hardware path: simulated robots behind a fake cradle on a pty, "
         "driven by the real serial driver",
     )
+    occlude: Occlusion | None = Field(
+        default=None,
+        description="black out the pattern for these robots or this region (a 'sim' camera is added if none is configured)",
+    )
 
 
 class LabConfig(_Strict):
@@ -93,6 +179,7 @@ class LabConfig(_Strict):
     planning_radius: float = Field(default=0.20, gt=0)
     goal_tolerance: float = Field(default=0.30, gt=0)
     sim: SimConfig = SimConfig()
+    cameras: list[CameraConfig] = Field(default_factory=list, description="overhead cameras of the fallback tracker")
 
     @field_validator("prefix")
     @classmethod
@@ -107,7 +194,20 @@ class LabConfig(_Strict):
         duplicates = sorted({i for i in ids if ids.count(i) > 1})
         if duplicates:
             raise ValueError(f"robot ids must be unique; repeated: {duplicates}")
+        markers = [r.marker_id for r in robots]
+        shared = sorted({m for m in markers if markers.count(m) > 1})
+        if shared:
+            raise ValueError(f"marker ids must be unique; shared: {shared}")
         return robots
+
+    @field_validator("cameras")
+    @classmethod
+    def _unique_cameras(cls, cameras: list[CameraConfig]) -> list[CameraConfig]:
+        names = [c.name for c in cameras]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ValueError(f"camera names must be unique; repeated: {repeated}")
+        return cameras
 
     @model_validator(mode="after")
     def _driver_needs(self) -> LabConfig:
@@ -115,7 +215,28 @@ class LabConfig(_Strict):
             missing = [r.id for r in self.robots if not r.cradle]
             if missing:
                 raise ValueError(f"driver 'serial' needs a cradle port for every robot; missing for {missing}")
+            simulated = [c.name for c in self.cameras if c.simulated]
+            if simulated:
+                raise ValueError(f"cameras {simulated} render simulated robots: use them with driver 'sim'")
+        if self.driver == "sim" and self.sim.occlude:
+            unknown = sorted(set(self.sim.occlude.robots) - set(self.robot_ids))
+            if unknown:
+                raise ValueError(f"sim.occlude names robots {unknown} that are not in the configuration")
+            if not self.cameras:
+                # Occluded robots can only be seen by a camera: give them the simulated one.
+                object.__setattr__(self, "cameras", [CameraConfig(source=SIM_CAMERA_SOURCE)])
         return self
+
+    @property
+    def marker_map(self) -> dict[int, int]:
+        """Marker id -> robot id, for the camera tracker and the pose server."""
+        return {r.marker_id: r.id for r in self.robots}
+
+    def camera(self, name: str) -> CameraConfig:
+        for camera in self.cameras:
+            if camera.name == name:
+                return camera
+        raise KeyError(f"camera {name!r} is not in lab configuration {self.name!r} (cameras {[c.name for c in self.cameras]})")
 
     @property
     def robot_ids(self) -> list[int]:
@@ -141,11 +262,14 @@ def _resolve(config: LabConfig, base: Path) -> LabConfig:
     """Make file paths relative to the configuration file, so a config works from any cwd."""
 
     def rel(path: Path | None) -> Path | None:
-        return None if path is None or path.is_absolute() else (base / path)
+        return path if path is None or path.is_absolute() else (base / path)
 
     robots = [r.model_copy(update={"wheels": rel(r.wheels)}) if r.wheels else r for r in config.robots]
+    cameras = [c.model_copy(update={"intrinsics": rel(c.intrinsics), "table": rel(c.table)}) for c in config.cameras]
     return config.model_copy(
-        update={"robots": robots, "projector": rel(config.projector), "planner": rel(config.planner)}
+        update={
+            "robots": robots, "cameras": cameras, "projector": rel(config.projector), "planner": rel(config.planner),
+        }
     )
 
 

@@ -106,6 +106,9 @@ class RobotState(BaseModel):
     age: float = Field(ge=0, description="seconds since the pose was measured")
     tipped: bool = False
     lost: bool = False
+    inconsistent: bool = Field(
+        default=False, description="pattern and camera disagree: a calibration is off"
+    )
 
 
 class FleetSnapshot(Message):

@@ -26,6 +26,7 @@ from calibration.wheels import DEFAULT_WHEELS, WheelModel
 from firmware_protocol.packets import Status
 from maru_fleet.bus import Bus, Publisher
 from maru_fleet.clock import FleetClock
+from maru_fleet.config import Occlusion
 from maru_fleet.drivers.core import DriverCore
 from maru_fleet.drivers.gate import CommandGate, DriverLimits, Wheels
 from maru_fleet.messages import ROBOT_ID_MAX, ROBOT_ID_MIN, Clock, RobotStatus
@@ -85,6 +86,9 @@ class SimDriverConfig(BaseModel):
     truth_hz: float = Field(default=50.0, gt=0)
     clock_hz: float = Field(default=50.0, gt=0, description="Clock messages per wall second")
     battery_mv: int = Field(default=3900, ge=0, le=32767)
+    occlude: Occlusion | None = Field(
+        default=None, description="robots, or a table region, whose pattern cannot be read: no status for them"
+    )
 
     @model_validator(mode="after")
     def _valid_robots(self) -> SimDriverConfig:
@@ -96,7 +100,21 @@ class SimDriverConfig(BaseModel):
         unknown = sorted(set(self.poses) - set(self.robots))
         if unknown:
             raise ValueError(f"start poses given for robots {unknown} that are not simulated")
+        hidden = sorted(set(self.occlude.robots) - set(self.robots)) if self.occlude else []
+        if hidden:
+            raise ValueError(f"cannot occlude robots {hidden}: not simulated")
         return self
+
+
+def occluded(occlusion: Occlusion | None, robot_ids: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """(N,) bool: robots that cannot read the pattern, by id or by true position (N, 2) in the region."""
+    if not occlusion:
+        return np.zeros(len(robot_ids), dtype=bool)
+    hidden = np.isin(robot_ids, occlusion.robots)
+    if occlusion.region is not None:
+        xmin, xmax, ymin, ymax = occlusion.region
+        hidden |= (pos[:, 0] >= xmin) & (pos[:, 0] <= xmax) & (pos[:, 1] >= ymin) & (pos[:, 1] <= ymax)
+    return hidden
 
 
 class SimDriver:
@@ -130,6 +148,7 @@ class SimDriver:
         self._truth_pub: Publisher[SimTruth] | None = None
         self._clock_pub: Publisher[Clock] | None = None
         self._subscriptions: list[object] = []
+        self._ids = np.asarray(config.robots)
         self.reports_sent = 0
 
     @property
@@ -167,6 +186,9 @@ class SimDriver:
             "simulating robots %s at %gx real time%s", list(self.config.robots), self.config.speed,
             " into the fake cradle" if self.cradle is not None else "",
         )
+        if self.config.occlude:
+            log.info("pattern occluded for robots %s, region %s", self.config.occlude.robots or "none",
+                     self.config.occlude.region or "none")
         return self
 
     def stop(self) -> None:
@@ -233,12 +255,13 @@ class SimDriver:
         if due.size == 0 and not publish_truth:
             return
         pos, vel, heading, motion = self.physics.snapshot()
+        blind = (self._dropout > 0) | occluded(cfg.occlude, self._ids, pos)
         if publish_truth:
             self._next_truth = rel + 1.0 / cfg.truth_hz
             self._truth_pub.put(SimTruth(t=t, robots=[
                 SimRobotTruth(
                     robot_id=r, x=pos[i, 0], y=pos[i, 1], vx=vel[i, 0], vy=vel[i, 1], heading=heading[i],
-                    v=motion[i, 0], psi=motion[i, 1], dropout=bool(self._dropout[i] > 0),
+                    v=motion[i, 0], psi=motion[i, 1], dropout=bool(blind[i]),
                 )
                 for i, r in enumerate(cfg.robots)
             ]))
@@ -251,7 +274,7 @@ class SimDriver:
         deg = np.rint(deg).astype(int)
         yaw = np.round(np.rad2deg(heading[due]), 2)
         for j, i in enumerate(due):
-            if lost[j] or self._dropout[i] > 0:
+            if lost[j] or blind[i]:
                 continue
             self._send(cfg.robots[i], int(px[j, 0]), int(px[j, 1]), int(deg[j]), float(yaw[j]), t)
 

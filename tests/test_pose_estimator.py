@@ -69,8 +69,11 @@ def test_out_of_order_reports_are_dropped_and_jumps_restart_the_history() -> Non
     est.update(status(1, 500, 0, 0, t=0.9))
     assert est.state(1, now=1.0).x == 0.0
     est.update(status(1, 2, 0, 0, t=1.05))
-    est.update(status(1, 300, 0, 0, t=1.1))  # teleported: 3 units in 0.05 s
-    moved = est.state(1, now=1.1)
+    est.update(status(1, 300, 0, 0, t=1.1))  # teleported: 3 units in 0.05 s, not believed alone
+    assert est.state(1, now=1.1).x == 0.02
+    est.update(status(1, 300, 0, 0, t=1.15))
+    est.update(status(1, 300, 0, 0, t=1.2))  # the third agreeing report confirms the relocation
+    moved = est.state(1, now=1.2)
     assert moved.x == 3.0 and (moved.vx, moved.vy) == (0.0, 0.0)
 
 

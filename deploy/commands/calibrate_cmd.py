@@ -1,4 +1,4 @@
-"""`maru calibrate`: fit and save the camera, table and projector calibrations."""
+"""`maru calibrate`: fit and save the camera, table, projector and wheel calibrations."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
 
 if TYPE_CHECKING:
     import numpy as np
@@ -73,9 +73,10 @@ def read_point_pairs(path: Path) -> tuple[list[list[float]], list[list[float]]]:
 
 
 def register(app: typer.Typer) -> None:
-    calibrate = typer.Typer(help="Fit calibrations: camera intrinsics, camera-to-table, projector-to-table.",
+    calibrate = typer.Typer(help="Fit calibrations: camera intrinsics, camera-to-table, projector-to-table, wheels.",
                             no_args_is_help=True)
     app.add_typer(calibrate, name="calibrate")
+    _register_wheels(calibrate)
 
     @calibrate.command("camera")
     def camera(
@@ -178,6 +179,69 @@ def register(app: typer.Typer) -> None:
             flag = "  <- check this point" if residual > _WARN_RESIDUAL_MM else ""
             name = f"robot {labels[k]} at " if labels else ""
             typer.echo(f"  {name}({x:.2f}, {y:.2f}): {residual:.2f} mm{flag}")
+
+
+def _wheels_out(lab, config: Path | None, robot: int, out: Path | None) -> tuple[Path, bool]:
+    """Where the fit goes: --out, else the file the configuration names, else calibration/wheels-ID.json."""
+    if out is not None:
+        return out, lab is not None and lab.robot(robot).wheels is not None and Path(lab.robot(robot).wheels) == out.resolve()
+    if lab is not None and lab.robot(robot).wheels is not None:
+        return Path(lab.robot(robot).wheels), True
+    base = config.resolve().parent if config is not None else Path.cwd()
+    return base / "calibration" / f"wheels-{robot}.json", False
+
+
+def _register_wheels(calibrate: typer.Typer) -> None:
+    @calibrate.command("wheels")
+    def wheels(
+        robot: int = typer.Option(..., "--robot", help="robot to calibrate; its agent must not be running"),
+        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration: bus, projector, the robot's wheels file"),
+        out: Optional[Path] = typer.Option(None, help="file to write (default: the one the configuration names)"),
+        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
+        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
+        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+    ) -> None:
+        """Drive the robot through a short routine (about a minute, near where it stands), fit its wheels, save.
+
+        Run it with the driver up and this robot's agent stopped (`maru up --remote-agent ID`);
+        give the robot about one unit of free table around it.
+        """
+        from calibration.projector import ProjectorCalibration
+        from calibration.wheels import DEFAULT_WHEELS, WheelModel
+        from deploy.wheel_calibration import calibrate_wheels
+        from maru_fleet.bus import Bus, BusError
+        from maru_fleet.clock import FleetClock
+
+        lab = load_config_or_exit(config)
+        if lab is not None and robot not in lab.robot_ids:
+            raise fail(f"--robot {robot} is not in {config} (robots {lab.robot_ids})")
+        path, named = _wheels_out(lab, config, robot, out)
+        try:
+            projector = ProjectorCalibration.load(lab.projector) if lab and lab.projector else ProjectorCalibration()
+            current = WheelModel.load(path) if path.is_file() else DEFAULT_WHEELS
+        except ValueError as error:
+            raise fail(str(error)) from None
+        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        stop = stop_on_signals()
+        try:
+            with Bus(cfg) as bus:
+                clock = FleetClock()
+                clock.follow(bus)
+                clock.wait_following(1.0)
+                result = calibrate_wheels(bus, robot, clock, projector, current, stop)
+        except (BusError, ValueError) as error:
+            raise fail(str(error)) from None
+        if stop.is_set():
+            raise fail("interrupted: nothing saved")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        result.model.save(path)
+        m = result.model
+        typer.echo(f"wheels of robot {robot}: a {m.a:.2f} b {m.b:.2f} c {m.c:.2f} d {m.d:.2f} imbalance {m.imbalance:+.3f} "
+                   f"from {result.fitted_segments} segments; wrote {path}")
+        typer.echo(f"  held-out motion error (median |error| of v units/s, psi rad/s): before {result.before[0]:.3f}, "
+                   f"{result.before[1]:.3f}; after {result.after[0]:.3f}, {result.after[1]:.3f}")
+        if not named:
+            typer.echo(f"  add `wheels: {path}` to robot {robot} in the lab configuration so its agent uses it")
 
 
 def _collect_from_camera(

@@ -26,16 +26,20 @@ def parse_marker_map(text: str | None) -> dict[int, int] | None:
 def register(app: typer.Typer) -> None:
     @app.command("camera")
     def camera(
-        source: str = typer.Option("0", "--source", help="camera device index, or a video file to play"),
-        name: str = typer.Option("top", "--name", help="camera name in the key space"),
-        dictionary: str = typer.Option("4X4_50", help="ArUco dictionary of the robots' markers"),
-        fps: Optional[float] = typer.Option(None, help="play a video file at this rate (default: its own)"),
+        source: Optional[str] = typer.Option(
+            None, "--source", help="camera device index, a video file, or 'sim' (rendered from simulated truth); default 0"
+        ),
+        name: Optional[str] = typer.Option(None, "--name", help="camera name in the key space (default: top)"),
+        dictionary: Optional[str] = typer.Option(None, help="ArUco dictionary of the robots' markers (default 4X4_50)"),
+        fps: Optional[float] = typer.Option(None, help="frame rate of a video file (default: its own) or of the sim camera"),
         loop: bool = typer.Option(False, help="replay a video file from the start when it ends"),
         max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
         intrinsics: Optional[Path] = typer.Option(None, help="camera calibration, for the status line"),
         table: Optional[Path] = typer.Option(None, help="table calibration, for the status line"),
-        markers: Optional[str] = typer.Option(None, help="marker id -> robot id, e.g. 7=1,8=2 (default: equal)"),
-        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take bus settings from"),
+        markers: Optional[str] = typer.Option(None, help="marker id -> robot id, e.g. 7=1,8=2 (default: the config's, else equal)"),
+        config: Optional[Path] = typer.Option(
+            None, "--config", help="lab configuration: bus settings, and the camera named --name (source, calibration, markers)"
+        ),
         prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
         connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
         listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
@@ -48,26 +52,51 @@ def register(app: typer.Typer) -> None:
         from maru_fleet.camera.detector import make_detector
         from maru_fleet.camera.tracker import CameraTracker, TableView, file_fps, open_capture
         from maru_fleet.clock import FleetClock
+        from maru_fleet.config import SIM_CAMERA_SOURCE
 
         lab = load_config_or_exit(config)
+        entry = None
+        if lab is not None and lab.cameras:
+            try:
+                entry = lab.camera(name) if name else lab.cameras[0]
+            except KeyError as error:
+                raise fail(str(error.args[0])) from None
+        name = name or (entry.name if entry else "top")
+        source = source or (entry.source if entry else "0")
+        dictionary = dictionary or (entry.dictionary if entry else "4X4_50")
+        intrinsics = intrinsics or (entry.intrinsics if entry else None)
+        table = table or (entry.table if entry else None)
+        simulated = source == SIM_CAMERA_SOURCE
         try:
-            marker_map = parse_marker_map(markers)
+            marker_map = parse_marker_map(markers) or (lab.marker_map if lab else None)
             detector = make_detector(dictionary)
             lens = load_or_warn(CameraIntrinsics, intrinsics, "lens distortion is not corrected") if intrinsics else None
             plane = load_or_warn(TableHomography, table, "the status line shows no positions") if table else None
-            capture, is_file = open_capture(source)
+            capture, is_file = (None, False) if simulated else open_capture(source)
         except ValueError as error:
             raise fail(str(error)) from None
+        if simulated and plane is None:
+            from sim.camera_feed import true_calibration
+
+            lens, plane = true_calibration()
         view = TableView(plane, lens, marker_map) if plane is not None else None
-        pace = (fps or file_fps(capture)) if is_file else None
+        if simulated:
+            pace = fps or (entry.fps if entry else 8.0)
+        else:
+            pace = (fps or file_fps(capture)) if is_file else None
         cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:
                 clock = FleetClock()
                 clock.follow(bus)
+                if simulated:
+                    from sim.camera_feed import SimCameraFeed
+
+                    capture = SimCameraFeed(bus, marker_map, seed=lab.sim.seed if lab else 0)
                 CameraTracker(bus, capture, name, detector, clock, pace, loop, view).run(stop, max_frames)
         except BusError as error:
             raise fail(str(error)) from None
         finally:
-            capture.release()
+            if capture is not None:
+                capture.release()

@@ -52,6 +52,15 @@ def _first_error(error: ValueError) -> str:
     return str(error)
 
 
+def _occlusion(text: str):
+    from maru_fleet.config import Occlusion
+
+    try:
+        return Occlusion.model_validate(text)
+    except ValueError as error:
+        raise fail(f"--occlude {_first_error(error)}") from None
+
+
 def register(app: typer.Typer) -> None:
     sub = typer.Typer(help="Run the driver: simulated robots or real ones on cradles.", no_args_is_help=True)
     app.add_typer(sub, name="driver")
@@ -67,6 +76,9 @@ def register(app: typer.Typer) -> None:
         watchdog_ms: Optional[float] = typer.Option(None, help="stop a robot whose commands stop this long (default 300)"),
         cradle: Optional[Path] = typer.Option(
             None, help="feed a fake cradle instead of the bus: a symlink to its pty is made here for `maru driver serial --port`"
+        ),
+        occlude: Optional[str] = typer.Option(
+            None, help="black out the pattern: robot ids (2,5 or 1-2) or a region XMIN:XMAX,YMIN:YMAX (default: the config's)"
         ),
         prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
         connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
@@ -87,6 +99,7 @@ def register(app: typer.Typer) -> None:
                 seed=seed if seed is not None else (lab.sim.seed if lab else 0),
                 imperfections=ideal_imperfections() if perfect else ImperfectionConfig(),
                 limits=_limits(max_byte, watchdog_ms),
+                occlude=_occlusion(occlude) if occlude else (lab.sim.occlude if lab else None),
             )
         except ValueError as error:
             raise fail(_first_error(error)) from None

@@ -27,6 +27,7 @@ def register(app: typer.Typer) -> None:
         from calibration.wheels import WheelModel
         from maru_fleet.bus import Bus, BusError
         from maru_fleet.clock import FleetClock
+        from maru_fleet.pose.cameras import camera_views
         from maru_fleet.pose.estimator import PoseEstimator, PoseSettings
         from maru_fleet.pose.server import PoseServer
 
@@ -38,6 +39,7 @@ def register(app: typer.Typer) -> None:
             raise fail(str(error)) from None
         try:
             wheels = {r.id: WheelModel.load(r.wheels) for r in (lab.robots if lab else []) if r.wheels}
+            cameras = camera_views(lab) if lab else []
         except ValueError as error:
             raise fail(str(error)) from None
         settings = PoseSettings(
@@ -51,6 +53,6 @@ def register(app: typer.Typer) -> None:
             with Bus(cfg) as bus:
                 clock = FleetClock()
                 clock.follow(bus)
-                PoseServer(bus, PoseEstimator(calibration, settings), clock, hz, wheels).run(stop)
+                PoseServer(bus, PoseEstimator(calibration, settings), clock, hz, wheels, cameras=cameras).run(stop)
         except BusError as error:
             raise fail(str(error)) from None

@@ -16,7 +16,43 @@ def _missing_files(lab) -> list[str]:
     """Calibration and weight files the configuration names but the disk lacks."""
     named = [(f"robots[{r.id}].wheels", r.wheels) for r in lab.robots]
     named += [("projector", lab.projector), ("planner", lab.planner)]
+    for camera in lab.cameras:
+        named += [(f"cameras[{camera.name}].intrinsics", camera.intrinsics), (f"cameras[{camera.name}].table", camera.table)]
     return [f"{field}: {path}" for field, path in named if path is not None and not Path(path).is_file()]
+
+
+def calibration_warnings(lab) -> list[str]:
+    """One line per calibration the fleet runs without, or on a stale one: what it means and what to run."""
+    from calibration.camera import CameraIntrinsics
+    from calibration.files import CalibrationFile
+    from calibration.projector import ProjectorCalibration
+    from calibration.table import TableHomography
+    from calibration.wheels import WheelModel
+
+    warnings = []
+    uncalibrated = [r.id for r in lab.robots if r.wheels is None]
+    if uncalibrated:
+        warnings.append(
+            f"robots {uncalibrated} have no wheel calibration: their agents use the published fit; "
+            "run `maru calibrate wheels --robot ID --config FILE` and name the file as the robot's `wheels:`"
+        )
+    named: list[tuple[str, type[CalibrationFile], Path | None]] = [
+        (f"robots[{r.id}].wheels", WheelModel, r.wheels) for r in lab.robots
+    ]
+    named.append(("projector", ProjectorCalibration, lab.projector))
+    for camera in lab.cameras:
+        named += [(f"cameras[{camera.name}].intrinsics", CameraIntrinsics, camera.intrinsics),
+                  (f"cameras[{camera.name}].table", TableHomography, camera.table)]
+    for field, kind, path in named:
+        if path is None or not Path(path).is_file():
+            continue
+        calibration = kind.load(path)
+        if calibration.is_stale():
+            warnings.append(
+                f"{field}: {path} is stale (fitted {calibration.date}, {calibration.age_days():.0f} days ago, "
+                f"limit {kind.STALE_AFTER_DAYS:.0f}); {kind.REDO}"
+            )
+    return warnings
 
 
 def register(app: typer.Typer) -> None:
@@ -28,6 +64,7 @@ def register(app: typer.Typer) -> None:
             None, "--remote-agent", help="robot whose agent runs on another machine (repeatable): not started here"
         ),
         quiet: bool = typer.Option(False, help="do not echo the children's logs (they still go to the log dir)"),
+        check: bool = typer.Option(False, "--check", help="only check the configuration and its calibrations, then exit"),
     ) -> None:
         """Start driver, pose server and one agent per robot, supervised; Ctrl-C stops every robot.
 
@@ -43,6 +80,15 @@ def register(app: typer.Typer) -> None:
         missing = _missing_files(lab)
         if missing:
             raise fail(f"{config} names files that do not exist ({'; '.join(missing)}): calibrate or fix the paths")
+        try:
+            warnings = calibration_warnings(lab)
+        except ValueError as error:
+            raise fail(f"{error}") from None
+        for warning in warnings:
+            typer.echo(f"warning: {warning}", err=True)
+        if check:
+            typer.echo(f"{config}: configuration and calibrations usable ({len(warnings)} warnings)", err=True)
+            return
         remote = sorted(set(remote_agent or ()))
         unknown = [r for r in remote if r not in lab.robot_ids]
         if unknown:

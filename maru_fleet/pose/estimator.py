@@ -10,6 +10,7 @@ which removes the fit's lag without trusting the wheel calibration for the speed
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ import numpy as np
 
 from calibration.projector import ProjectorCalibration
 from maru_fleet.messages import FleetSnapshot, RobotState, RobotStatus
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,8 @@ class PoseSettings:
     tipped_deg: float = 35.0
     along_heading: bool = True
     jump_reset: float = 0.3  # a step this long between reports (teleport, misdecode) restarts the history
+    max_speed: float = 3.0  # units/s: a jump implying more is physically impossible for a maru
+    relocate_after: int = 3  # agreeing reports that make an impossible jump a real relocation
     command_latency: float = 0.04  # wheel command -> wheels moving, for the lag correction
 
 
@@ -51,6 +56,7 @@ class _Track:
     tipped: bool = False
     last_t: float = -math.inf
     commands: deque = field(default_factory=deque)  # (t, commanded linear speed)
+    pending: list = field(default_factory=list)  # impossible-jump reports awaiting agreement
 
 
 class PoseEstimator:
@@ -60,22 +66,58 @@ class PoseEstimator:
         self.calibration = calibration or ProjectorCalibration()
         self.settings = settings or PoseSettings()
         self._tracks: dict[int, _Track] = {}
+        self.rejected_jumps = 0
 
     def update(self, status: RobotStatus) -> None:
         """Take one raw report; out-of-order and repeated reports are dropped."""
-        track = self._tracks.setdefault(status.robot_id, _Track())
-        if status.t <= track.last_t:
-            return
         x, y = self.calibration.px_to_world(np.array([status.x_px, status.y_px], dtype=np.float64))
-        if track.samples and math.hypot(x - track.samples[-1][1], y - track.samples[-1][2]) > self.settings.jump_reset:
-            track.samples.clear()
-        track.samples.append((status.t, float(x), float(y)))
-        track.heading = float(self.calibration.heading_to_world(np.float64(status.heading_deg)))
-        track.tipped = max(abs(status.pitch_deg), abs(status.roll_deg)) > self.settings.tipped_deg
-        track.last_t = status.t
-        horizon = status.t - self.settings.window
+        heading = float(self.calibration.heading_to_world(np.float64(status.heading_deg)))
+        tipped = max(abs(status.pitch_deg), abs(status.roll_deg)) > self.settings.tipped_deg
+        self.update_pose(status.robot_id, status.t, float(x), float(y), heading, tipped)
+
+    def update_pose(
+        self, robot_id: int, t: float, x: float, y: float, heading: float, tipped: bool = False
+    ) -> None:
+        """Take one pose already in world units (a camera's); out-of-order ones are dropped."""
+        track = self._tracks.setdefault(robot_id, _Track())
+        if t <= track.last_t:
+            return
+        if track.samples:
+            _, last_x, last_y = track.samples[-1]
+            step = math.hypot(x - last_x, y - last_y)
+            if step > self.settings.jump_reset:
+                if not self._relocated(track, robot_id, t, x, y, step):
+                    return
+                track.samples.clear()
+        track.pending.clear()
+        track.samples.append((t, x, y))
+        track.heading = heading
+        track.tipped = tipped
+        track.last_t = t
+        horizon = t - self.settings.window
         while len(track.samples) > 2 and track.samples[0][0] < horizon:
             track.samples.popleft()
+
+    def _relocated(self, track: _Track, robot_id: int, t: float, x: float, y: float, step: float) -> bool:
+        """Whether a long step is believed: at once if physically possible, else only once
+        `relocate_after` reports agree on the new place (a robot carried by hand, a teleport),
+        so a single misdecoded report (a robot "at 30 m") never moves it."""
+        if step <= self.settings.max_speed * max(t - track.last_t, 1e-3):
+            return True
+        if track.pending and math.hypot(x - track.pending[-1][0], y - track.pending[-1][1]) > self.settings.jump_reset:
+            track.pending.clear()
+        track.pending.append((x, y))
+        if len(track.pending) >= self.settings.relocate_after:
+            log.warning("robot %d relocated by %.2f units (confirmed by %d reports)", robot_id, step, len(track.pending))
+            return True
+        self.rejected_jumps += 1
+        if self.rejected_jumps == 1 or self.rejected_jumps % 100 == 0:
+            log.warning(
+                "robot %d: ignored a report %.2f units from its last pose (faster than %.1f units/s); "
+                "%d such reports so far: check the pattern decoding and the projector calibration",
+                robot_id, step, self.settings.max_speed, self.rejected_jumps,
+            )
+        return False
 
     def command(self, robot_id: int, t: float, speed: float) -> None:
         """A wheel command sent to a robot at fleet time `t`, as linear speed (units/s)."""
@@ -130,6 +172,28 @@ class PoseEstimator:
             tipped=track.tipped,
             lost=lost,
         )
+
+    def last_seen(self, robot_id: int) -> float:
+        """Fleet time of the robot's latest pose (-inf if never seen)."""
+        track = self._tracks.get(robot_id)
+        return track.last_t if track is not None else -math.inf
+
+    def position_at(self, robot_id: int, t: float, within: float) -> tuple[float, float] | None:
+        """Position interpolated at `t` between two samples, or None with no sample within `within` s."""
+        track = self._tracks.get(robot_id)
+        if track is None or not track.samples:
+            return None
+        history = np.asarray(track.samples, dtype=np.float64)
+        nearest = float(np.min(np.abs(history[:, 0] - t)))
+        if nearest > within:
+            return None
+        if history.shape[0] == 1:
+            return float(history[0, 1]), float(history[0, 2])
+        return float(np.interp(t, history[:, 0], history[:, 1])), float(np.interp(t, history[:, 0], history[:, 2]))
+
+    @property
+    def robot_ids(self) -> list[int]:
+        return sorted(self._tracks)
 
     def snapshot(self, now: float, seq: int) -> FleetSnapshot:
         """One tick: every robot ever seen, lost ones flagged rather than dropped."""

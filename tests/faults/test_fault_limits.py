@@ -62,8 +62,6 @@ def report(t: float, x_px: int, y_px: int = 0) -> RobotStatus:
                        yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=t)
 
 
-@pytest.mark.xfail(strict=True, reason="pose server bug, reported to the lead: one report 30 m away moves "
-                   "the robot there (PoseEstimator.update restarts the track on any jump); see docs/reliability.md")
 def test_the_pose_server_rejects_a_physically_impossible_jump() -> None:
     """Promise: one report that would need a robot to travel 30 m in 50 ms is not believed; the
     robot stays where its reports put it and its velocity stays near zero."""
@@ -73,6 +71,20 @@ def test_the_pose_server_rejects_a_physically_impossible_jump() -> None:
     estimator.update(report(0.5, 30000))  # 1 px = 1 mm: 30 m away
     state = estimator.state(1, 0.52)
     assert state is not None and math.hypot(state.x - 1.0, state.y) < 0.05, state
+    assert math.hypot(state.vx, state.vy) < 0.1, state
+    assert estimator.rejected_jumps == 1
+
+
+def test_the_pose_server_accepts_a_relocation_that_several_reports_confirm() -> None:
+    """Promise: a robot really moved (carried by hand, a simulator teleport) is followed once
+    three reports agree on its new place, without a velocity spike from the jump."""
+    estimator = PoseEstimator()
+    for k in range(10):
+        estimator.update(report(0.05 * k, 100))
+    for k in range(3):
+        estimator.update(report(0.5 + 0.05 * k, -150))
+    state = estimator.state(1, 0.62)
+    assert state is not None and math.hypot(state.x + 1.5, state.y) < 0.05, state
     assert math.hypot(state.vx, state.vy) < 0.1, state
 
 
