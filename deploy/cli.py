@@ -25,6 +25,8 @@ COMMAND_MODULES = (
     "deploy.commands.tune_cmd",
     "deploy.commands.train_cmd",
     "deploy.commands.demo_cmd",
+    "deploy.commands.session_cmd",
+    "deploy.commands.replay_cmd",
     "deploy.commands.driver_cmd",
     "deploy.commands.record_cmd",
     "deploy.commands.report_cmd",

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import DEFAULT_CONFIG, fail, free_loopback_endpoint, load_config_or_exit, stop_on_signals
+from deploy.stack_options import DEFAULT_CONFIG, fail, load_config_or_exit
 
 
 def register(app: typer.Typer) -> None:
@@ -22,78 +22,68 @@ def register(app: typer.Typer) -> None:
         method: Optional[str] = typer.Option(None, help="auto (default: wnum if trained weights exist, else vanilla), vanilla, tmpc, wnum, orca"),
         allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
         config: Optional[Path] = typer.Option(None, "--config", help=f"simulated lab to start from (default {DEFAULT_CONFIG.name})"),
-        run_dir: Optional[Path] = typer.Option(None, help="where logs go (default runs/demo-DATE-TIME)"),
+        run_dir: Optional[Path] = typer.Option(None, help="where logs and results go (default runs/demo-DATE-TIME)"),
     ) -> None:
         """Run the full stack (simulated driver, pose server, one agent per robot) through a session.
 
         Goals of one episode are the starts of the next; a live table shows progress and a
-        summary closes the run. Exits 0 only when every episode ran to a verdict.
+        summary closes the run (the same session code as `maru session`). Exits 0 only when
+        every episode ran to a verdict.
         """
-        import numpy as np
         from rich.console import Console
-        from rich.live import Live
 
-        from deploy.fleet_stack import Fleet
-        from deploy.session_view import MethodWatch, Throttle, progress, summary
+        from deploy.commands.session_cmd import METHODS, session_hash, session_lab
+        from deploy.session_live import LiveSessionSpec, run_live_session
+        from deploy.session_view import summary
         from maru_fleet.bus import BusError
-        from maru_fleet.config import RobotConfig
+        from maru_fleet.results import new_session_id, software_version
         from maru_fleet.session.judge import JudgeRules
-        from maru_fleet.session.runner import SessionError, SessionRunner
+        from maru_fleet.session.orchestrator import SessionAborted
+        from maru_fleet.session.plan import make_plan
+        from maru_fleet.session.policy import OutcomePolicy
+        from maru_fleet.session.records import SessionIdentity
+        from maru_fleet.session.runner import SessionError
         from sim.instances import InstanceError, generate
 
         base = load_config_or_exit(config or DEFAULT_CONFIG)
         if base.driver != "sim":
-            raise fail(f"{config}: maru demo runs simulated robots only (driver: sim); use `maru up` for hardware")
+            raise fail(f"{config}: maru demo runs simulated robots only (driver: sim); use `maru session` for hardware")
         if not 2 <= robots <= 16:
             raise fail(f"--robots {robots}: give 2 to 16")
         if episodes < 1:
             raise fail(f"--episodes {episodes}: give at least 1")
+        if method is not None and method not in METHODS:
+            raise fail(f"unknown method {method!r}: use {', '.join(METHODS)}")
         try:
             inst = generate("alternating", episodes, robots, "diff-drive", seed)
         except InstanceError as error:
             raise fail(str(error)) from None
-        chain = np.concatenate([inst.starts[:1], inst.goals])
-        lab = base.model_copy(update={
-            "robots": [RobotConfig(id=i) for i in range(1, robots + 1)],
-            "router": free_loopback_endpoint(),
-            "sim": base.sim.model_copy(update={"speed": speed}),
-            "method": method or base.method,
-            "allow_untrained": allow_untrained or base.allow_untrained,
-        })
-        if lab.method not in ("auto", "vanilla", "tmpc", "wnum", "orca"):
-            raise fail(f"unknown method {lab.method!r}: use auto, vanilla, tmpc, wnum or orca")
+        lab = session_lab(base, None, robots, method, speed, allow_untrained, fresh_port=True)
+        rules = JudgeRules(goal_threshold=lab.goal_tolerance, collision_distance=2 * lab.physical_radius,
+                           time_limit=30.0, v_max=0.6)
+        policy = OutcomePolicy(tipped="reposition", lost="reposition")  # nobody at the table to ask
         run_dir = run_dir or Path("runs") / f"demo-{datetime.now():%Y%m%d-%H%M%S}"
-        console = Console()
-        rules = JudgeRules(
-            goal_threshold=lab.goal_tolerance, collision_distance=2 * lab.physical_radius, time_limit=30.0, v_max=0.6
+        identity = SessionIdentity(new_session_id(), software_version(),
+                                   session_hash(lab, f"alternating:{episodes}", seed, rules, policy))
+        spec = LiveSessionSpec(
+            lab=lab, plan=make_plan(inst.starts, inst.goals, inst.kind, inst.source), run_dir=run_dir,
+            identity=identity, rules=rules, policy=policy, results=run_dir / "results.jsonl",
         )
-        stop = stop_on_signals()
-        started = time.monotonic()
-        results = []
-        methods = None
+        console = Console()
         console.print(f"maru demo: {robots} simulated robots, {episodes} episodes, logs in {run_dir}/logs")
+        started = time.monotonic()
+        run = None
         try:
-            with Fleet(lab, run_dir) as fleet:
-                runner = SessionRunner(fleet.bus, lab.robot_ids, rules, stop=stop)
-                methods = MethodWatch(fleet.bus)
-                with console.status("starting driver, pose server and agents..."):
-                    runner.wait_for_fleet(90.0)
-                    fleet.place(chain[0], facing=chain[1])
-                    fleet.clock.sleep(1.0)
-                throttle = Throttle()
-                with Live(console=console, refresh_per_second=4, transient=True) as live:
-
-                    def show(judge, snapshot) -> None:
-                        if throttle.ready():
-                            live.update(progress(judge, snapshot, len(results), episodes, methods.label(), results))
-
-                    runner.run_continuous(chain, on_progress=show, on_episode=lambda _k, judge: results.append(judge))
+            run = run_live_session(spec, console)
         except (SessionError, BusError) as error:
-            label = methods.label() if methods is not None else lab.method
-            if results:
-                console.print(summary(results, label, time.monotonic() - started))
-            raise fail(f"{error} (logs in {run_dir}/logs)", code=1) from None
-        console.print(summary(results, methods.label(), time.monotonic() - started))
-        if len(results) != episodes:
-            raise fail(f"only {len(results)} of {episodes} episodes ran (logs in {run_dir}/logs)", code=1)
+            code = 130 if isinstance(error, SessionAborted) else 1
+            raise fail(f"{error} (logs in {run_dir}/logs)", code=code) from None
+        finally:
+            from maru_fleet.results import read_results
 
+            done = read_results(spec.results) if spec.results.exists() else []
+            if done:
+                console.print(summary(done, done[-1].method, time.monotonic() - started,
+                                      rules.collision_distance, rules.goal_threshold))
+        if len(run.results) != episodes:
+            raise fail(f"only {len(run.results)} of {episodes} episodes ran (logs in {run_dir}/logs)", code=1)

@@ -85,6 +85,7 @@ class TopicTable:
             (keys.detections(placeholder), CameraDetections),
             (keys.fleet_states, FleetSnapshot),
             (keys.estop, EStop),
+            (keys.estop_release, EStop),
             (keys.clock, Clock),
         ]
         self._patterns = [

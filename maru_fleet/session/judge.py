@@ -1,8 +1,8 @@
 """Live judging of one episode from fleet snapshots: reached, collision, timeout, lost.
 
 A robot the pose server flags lost or tipped is left out of the collision and goal checks; only
-if it stays so for `lost_grace` seconds does the episode end as "lost" (a pattern dropout is not
-a failure of navigation). Robots already in contact when an episode starts (the previous one of
+if it stays so for `lost_grace` seconds does the episode end, as "tipped" when the pose server
+says it fell over and "lost" otherwise (a pattern dropout is not a failure of navigation). Robots already in contact when an episode starts (the previous one of
 a continuous session ended in a collision) are excused until they have parted.
 
 The session runner can only judge what the pose server measured, so this works on snapshots in
@@ -20,7 +20,7 @@ import numpy as np
 
 from maru_fleet.messages import FleetSnapshot
 
-Verdict = Literal["running", "success", "collision", "timeout", "lost"]
+Verdict = Literal["running", "success", "collision", "timeout", "tipped", "lost", "aborted"]
 
 
 def fleet_positions(snapshot: FleetSnapshot, robot_ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -34,6 +34,12 @@ def fleet_positions(snapshot: FleetSnapshot, robot_ids: list[int]) -> tuple[np.n
             pos[i] = (state.x, state.y)
             ok[i] = not (state.lost or state.tipped)
     return pos, ok
+
+
+def fleet_tipped(snapshot: FleetSnapshot, robot_ids: list[int]) -> np.ndarray:
+    """Mask of `robot_ids` the pose server sees but flags as tipped over."""
+    by_id = {r.robot_id: r for r in snapshot.robots}
+    return np.array([rid in by_id and by_id[rid].tipped and not by_id[rid].lost for rid in robot_ids], dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -61,8 +67,10 @@ class EpisodeJudge:
     lost_since: np.ndarray = field(init=False)
     excused: np.ndarray = field(init=False)  # (N, N) pairs in contact at the start, until they part
     min_distance: float = field(init=False, default=np.inf)
+    closest_any: float = field(init=False, default=np.inf)  # excused pairs included
     collided: list[tuple[int, int]] = field(init=False, default_factory=list)
     lost: list[int] = field(init=False, default_factory=list)
+    tipped: list[int] = field(init=False, default_factory=list)
     verdict: Verdict = field(init=False, default="running")
     elapsed: float = field(init=False, default=0.0)
 
@@ -79,6 +87,15 @@ class EpisodeJudge:
     @property
     def reached(self) -> np.ndarray:
         return ~np.isnan(self.reached_at)
+
+    def abort(self) -> None:
+        """The operator stopped this episode (pause or abort): it is not judged and runs again."""
+        if not self.done:
+            self.verdict = "aborted"
+
+    def robot_times(self) -> list[float | None]:
+        """Per robot: time to goal, None if it never got there."""
+        return [None if np.isnan(t) else float(t) for t in self.reached_at]
 
     def observe(self, snapshot: FleetSnapshot) -> Verdict:
         """Judge one snapshot; the verdict sticks once decided."""
@@ -99,6 +116,7 @@ class EpisodeJudge:
             self.excused = contact.copy()
         self.excused &= contact
         if gaps.size:
+            self.closest_any = min(self.closest_any, float(gaps.min()))
             self.min_distance = min(self.min_distance, float(np.where(self.excused, np.inf, gaps).min()))
         hits = np.argwhere(np.triu(contact & ~self.excused))
         if self.elapsed >= self.rules.time_limit:
@@ -107,8 +125,10 @@ class EpisodeJudge:
             self.collided = [(self.robot_ids[i], self.robot_ids[j]) for i, j in hits]
             self.verdict = "collision"
         elif (long_lost := ~ok & (self.elapsed - self.lost_since >= self.rules.lost_grace)).any():
-            self.lost = [rid for rid, gone in zip(self.robot_ids, long_lost) if gone]
-            self.verdict = "lost"
+            fallen = long_lost & fleet_tipped(snapshot, self.robot_ids)
+            self.tipped = [rid for rid, down in zip(self.robot_ids, fallen) if down]
+            self.lost = [rid for rid, gone in zip(self.robot_ids, long_lost & ~fallen) if gone]
+            self.verdict = "tipped" if self.tipped else "lost"
         elif self.reached.all():
             self.verdict = "success"
         return self.verdict

@@ -97,28 +97,43 @@ class SessionRunner:
                 missing = sorted(set(self.robot_ids) - seen)
                 raise SessionError(f"robots {missing} never appeared in the fleet snapshot: is their driver up?")
 
-    def _send_goals(self, episode_id: int, goals: np.ndarray, t: float) -> None:
+    def send_goals(self, episode_id: int, goals: np.ndarray, t: float) -> None:
+        """Publish each robot's goal (rows in robot_ids order) under `episode_id`."""
         for rid, (x, y) in zip(self.robot_ids, goals):
             goal = Goal(robot_id=rid, episode_id=episode_id, x=float(x), y=float(y), t=t)
             self.bus.publish(self.bus.keys.goal(rid), goal)
 
-    def run_episode(self, goals: np.ndarray, rules: JudgeRules | None = None, on_progress: Progress | None = None) -> EpisodeJudge:
-        """Drive the robots to `goals` (N, 2), rows in robot_ids order, until a verdict."""
+    def run_episode(
+        self,
+        goals: np.ndarray,
+        rules: JudgeRules | None = None,
+        on_progress: Progress | None = None,
+        episode_id: int | None = None,
+        interrupted: Callable[[], bool] | None = None,
+    ) -> EpisodeJudge:
+        """Drive the robots to `goals` (N, 2), rows in robot_ids order, until a verdict.
+
+        `interrupted` is asked every snapshot; once it says True the episode ends as "aborted".
+        """
         goals = np.asarray(goals, dtype=np.float64)
         if goals.shape != (len(self.robot_ids), 2):
             raise ValueError(f"goals {goals.shape} do not match {len(self.robot_ids)} robots")
-        episode_id = self._next_id
-        self._next_id += 1
+        if episode_id is None:
+            episode_id = self._next_id
+        self._next_id = episode_id + 1
         judge = EpisodeJudge(episode_id, self.robot_ids, goals, rules or self.rules)
         snapshot = self.next_snapshot(None)
-        self._send_goals(episode_id, goals, snapshot.t)
+        self.send_goals(episode_id, goals, snapshot.t)
         sent = snapshot.t
         log.info("episode %d: goals sent to robots %s", episode_id, self.robot_ids)
         while not judge.done:
             snapshot = self.next_snapshot(snapshot)
+            if interrupted is not None and interrupted():
+                judge.abort()
+                break
             judge.observe(snapshot)
             if snapshot.t - sent >= self.settings.goal_repeat:
-                self._send_goals(episode_id, goals, snapshot.t)
+                self.send_goals(episode_id, goals, snapshot.t)
                 sent = snapshot.t
             if on_progress is not None:
                 on_progress(judge, snapshot)

@@ -1,0 +1,182 @@
+"""The safe controller between episodes: drive every robot to the next starts, untimed.
+
+It drives through the agents themselves (their MPC keeps robots apart) by publishing goals
+under a reposition episode id, so nothing but the agents ever commands wheels. A robot that
+makes no progress for `stall_after` seconds gets a sidestep to its right for a while, which
+breaks the head-on and circular deadlocks of robots that all yield the same way. Past
+`timeout`, a simulated fleet may be teleported; a real one is reported as not in place.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from maru_fleet.messages import FleetSnapshot
+from maru_fleet.session.judge import fleet_positions
+
+log = logging.getLogger(__name__)
+
+REPOSITION_ID_BASE = 1_000_000  # goals with episode_id >= this are repositioning, not an episode
+
+
+def reposition_id(index: int) -> int:
+    """Goal episode id used while driving to the starts of episode `index`."""
+    return REPOSITION_ID_BASE + index
+
+
+def is_reposition_id(episode_id: int) -> bool:
+    return episode_id >= REPOSITION_ID_BASE
+
+
+@dataclass(frozen=True)
+class RepositionSettings:
+    """Tolerances and times in world units and fleet seconds."""
+
+    tolerance: float = 0.35  # placed within this of its start: the agent stops at 0.30, plus measurement noise
+    timeout: float = 60.0
+    stall_after: float = 4.0  # seconds without `progress` closer to the target
+    progress: float = 0.05
+    sidestep: float = 0.8
+    sidestep_for: float = 2.5
+    settle: float = 0.5  # every robot in place this long before the episode may start
+    contact_distance: float = 0.30
+    goal_repeat: float = 1.0
+    table: tuple[float, float, float, float] | None = None  # sidesteps stay inside, margin 0.3
+
+
+@dataclass
+class RepositionReport:
+    """How a reposition went: in place or not, how long, deadlocks broken, contacts seen."""
+
+    placed: bool
+    elapsed: float
+    sidesteps: int
+    contacts: int
+    teleported: bool
+    worst_error: float
+    interrupted: bool = False
+
+
+def sidestep_waypoints(pos: np.ndarray, targets: np.ndarray, length: float,
+                       table: tuple[float, float, float, float] | None = None) -> np.ndarray:
+    """(N, 2) points `length` to the right of each robot's line to its target (kept on the table)."""
+    to_target = targets - pos
+    norm = np.linalg.norm(to_target, axis=1, keepdims=True)
+    unit = np.divide(to_target, norm, out=np.zeros_like(to_target), where=norm > 1e-9)
+    right = np.stack([unit[:, 1], -unit[:, 0]], axis=1)
+    points = pos + length * right
+    if table is not None:
+        xmin, xmax, ymin, ymax = table
+        margin = 0.3
+        points = np.clip(points, [xmin + margin, ymin + margin], [xmax - margin, ymax - margin])
+    return points
+
+
+class Repositioner:
+    """Drives a SessionRunner's robots to target positions; optional teleport for simulation."""
+
+    def __init__(
+        self,
+        runner: object,
+        settings: RepositionSettings | None = None,
+        teleport: Callable[[np.ndarray, np.ndarray], None] | None = None,
+    ) -> None:
+        self.runner = runner
+        self.settings = settings or RepositionSettings()
+        self.teleport = teleport
+
+    def place(self, targets: np.ndarray, index: int, facing: np.ndarray, wait: Callable[[float], None]) -> RepositionReport:
+        """Teleport (simulation): put robots on `targets` facing `facing`, then let them settle.
+
+        The agents get the targets as goals first, so nobody drives off towards an old goal.
+        """
+        if self.teleport is None:
+            raise RuntimeError("this fleet cannot be teleported: only a simulated one can")
+        targets = np.asarray(targets, dtype=np.float64)
+        self.runner.send_goals(reposition_id(index), targets, self.runner.next_snapshot(None).t)
+        self.teleport(targets, facing)
+        wait(self.settings.settle)
+        pos, _ = fleet_positions(self.runner.next_snapshot(None), self.runner.robot_ids)
+        return RepositionReport(True, 0.0, 0, 0, True, _worst(pos, targets))
+
+    def drive(
+        self,
+        targets: np.ndarray,
+        index: int,
+        facing: np.ndarray | None = None,
+        wait: Callable[[float], None] | None = None,
+        interrupted: Callable[[], bool] | None = None,
+        on_progress: Callable[[FleetSnapshot, np.ndarray], None] | None = None,
+    ) -> RepositionReport:
+        """Drive to `targets` (N, 2) under reposition id of `index`; teleport past the timeout if possible."""
+        s = self.settings
+        targets = np.asarray(targets, dtype=np.float64)
+        episode_id = reposition_id(index)
+        snapshot = self.runner.next_snapshot(self.runner.next_snapshot(None))  # fresh, not one from before a pause
+        t0 = sent = snapshot.t
+        pos, _ = fleet_positions(snapshot, self.runner.robot_ids)
+        goals = targets.copy()
+        best = np.linalg.norm(pos - targets, axis=1)
+        progressed = np.full(len(targets), t0)
+        detour_until = np.full(len(targets), -np.inf)
+        placed_since: float | None = None
+        sidesteps = contacts = 0
+        in_contact = np.zeros((len(targets),) * 2, dtype=bool)
+        self.runner.send_goals(episode_id, goals, t0)
+        while True:
+            snapshot = self.runner.next_snapshot(snapshot)
+            t = snapshot.t
+            if interrupted is not None and interrupted():
+                return RepositionReport(False, t - t0, sidesteps, contacts, False, _worst(pos, targets), interrupted=True)
+            pos, ok = fleet_positions(snapshot, self.runner.robot_ids)
+            error = np.linalg.norm(pos - targets, axis=1)
+            gaps = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+            gaps[np.eye(len(pos), dtype=bool) | ~(ok[:, None] & ok[None])] = np.inf
+            touching = np.triu(gaps < s.contact_distance)
+            contacts += int((touching & ~in_contact).sum())
+            in_contact = touching
+            if on_progress is not None:
+                on_progress(snapshot, error)
+            placed = ok & (error < s.tolerance)
+            if placed.all():
+                placed_since = t if placed_since is None else placed_since
+                if t - placed_since >= s.settle:
+                    return RepositionReport(True, t - t0, sidesteps, contacts, False, float(error.max()))
+            else:
+                placed_since = None
+            better = error < best - s.progress
+            best = np.where(better, error, best)
+            progressed = np.where(better | placed, t, progressed)
+            ended = (detour_until <= t) & np.isfinite(detour_until)
+            stalled = ~placed & ok & (t - progressed >= s.stall_after) & ~np.isfinite(detour_until)
+            changed = ended.any() or stalled.any()
+            if stalled.any():
+                side = sidestep_waypoints(pos, targets, s.sidestep, s.table)
+                goals[stalled] = side[stalled]
+                detour_until[stalled] = t + s.sidestep_for
+                sidesteps += int(stalled.sum())
+                log.info("reposition: robots %s stalled, sidestepping", [r for r, x in zip(self.runner.robot_ids, stalled) if x])
+            if ended.any():
+                goals[ended] = targets[ended]
+                detour_until[ended] = -np.inf
+                progressed[ended] = t
+                best[ended] = error[ended]
+            if changed or t - sent >= s.goal_repeat:
+                self.runner.send_goals(episode_id, goals, t)
+                sent = t
+            if t - t0 >= s.timeout:
+                if self.teleport is not None and facing is not None and wait is not None:
+                    log.warning("reposition: not in place after %.0f s; teleporting the simulated robots", s.timeout)
+                    report = self.place(targets, index, facing, wait)
+                    report.elapsed, report.sidesteps, report.contacts = t - t0, sidesteps, contacts
+                    return report
+                return RepositionReport(False, t - t0, sidesteps, contacts, False, float(np.nanmax(error)))
+
+
+def _worst(pos: np.ndarray, targets: np.ndarray) -> float:
+    error = np.linalg.norm(pos - targets, axis=1)
+    return float(np.nanmax(error)) if np.isfinite(error).any() else float("inf")
