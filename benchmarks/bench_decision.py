@@ -24,11 +24,13 @@ import numpy as np
 
 from maru_fleet.navigation import costs
 from maru_fleet.navigation.controller import WINDING_NORM, OBSTACLE_NORM, goal_norm
-from maru_fleet.navigation.navigator import Navigator, make_navigator
+from maru_fleet.navigation.controller import FREEZE_GOAL
+from maru_fleet.navigation.navigator import REAL_TABLE, Navigator, make_navigator
 from maru_fleet.navigation.robots import RobotModel, robot_model
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
 
-SETTINGS = (("holonomic", 9, 2.0, 0.15), ("diff-drive", 7, 1.5, 0.20))
+# (kinematics, N, start circle, radius, table): maru agents keep their MPC on the lab table
+SETTINGS = (("holonomic", 9, 2.0, 0.15, None), ("diff-drive", 7, 1.5, 0.20, REAL_TABLE))
 METHODS = ("vanilla", "tmpc", "wnum")
 
 
@@ -66,7 +68,7 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
         d = np.linalg.norm(traj - ego.goal[0], axis=-1)
         d0 = np.linalg.norm(ego.pos[0] - ego.goal[0])
         diffs = np.diff(np.concatenate(([d0], d)))
-        if not np.all(diffs > 0):
+        if FREEZE_GOAL[model.name] and not np.all(diffs > 0):
             i = int(np.argmin(d))
             d[i:] = d[i]
         goal_c.append(4.0 * d.sum())
@@ -76,7 +78,13 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
         side = -dx * np.sin(theta) + dy * np.cos(theta)
         sig = np.where(along > 0, costs.SIGMA_AHEAD, costs.SIGMA_BEHIND)
         a_d = np.exp(-(along**2 / (2 * sig**2) + side**2 / (2 * costs.SIGMA_SIDE**2)))
-        obs_c.append(a_d.mean(axis=1).sum() ** 2 if len(valid) else 0.0)
+        density = a_d.mean(axis=1).sum() if len(valid) else 0.0
+        if cfg.table is not None:
+            xmin, xmax, ymin, ymax = cfg.table
+            for margin in (traj[:, 0] - xmin, xmax - traj[:, 0], traj[:, 1] - ymin, ymax - traj[:, 1]):
+                wall = np.exp(np.minimum(-2 * margin * np.abs(margin) / costs.SIGMA_SIDE**2, 50))
+                density += cfg.weights.boundary * wall.sum() / 4
+        obs_c.append(density**2)
         if method == "vanilla" or not len(valid):
             wind_c.append(0.0)
             continue
@@ -120,15 +128,15 @@ def main() -> None:
           f" load average {load:.1f} on {os.cpu_count()} cores (timings inflate under load)")
     print(f"{'setting':<16}{'method':<9}{'median ms':>10}{'p99 ms':>9}{'min ms':>8}{'loop med ms':>13}"
           f"{'ratio':>8}{'same choice':>13}")
-    for kinematics, n, circle, radius in SETTINGS:
+    for kinematics, n, circle, radius, table in SETTINGS:
         model = robot_model(kinematics)
         states = scenes(kinematics, n, circle, radius, 64)
         for method in METHODS:
-            nav = make_navigator(method, kinematics, n, allow_untrained=True)
+            nav = make_navigator(method, kinematics, n, allow_untrained=True, table=table)
             nav.reset(1, np.random.default_rng(0))
             fast = measure(lambda i: nav.step(*states[i % len(states)]), args.calls)
             agree = 0
-            check = make_navigator(method, kinematics, n, allow_untrained=True)
+            check = make_navigator(method, kinematics, n, allow_untrained=True, table=table)
             decisions = []
             for ego, nb in states:
                 check.reset(1, np.random.default_rng(0))

@@ -48,7 +48,9 @@ def main() -> None:
           f"{100 * s.success_rate:.0f}%, extra time {s.mean_extra_time:.2f} s")
     print("wall time counts waiting for a shared CPU; CPU time is what an idle machine would need")
     scaled = batched * 100 / inst.episodes
-    print(f"target {TARGET_S:.0f} s per 100 episodes: {'met' if scaled < TARGET_S else 'NOT met'} ({scaled:.1f} s)")
+    scaled_cpu = cpu * 100 / inst.episodes
+    print(f"target {TARGET_S:.0f} s per 100 episodes: wall {'met' if scaled < TARGET_S else 'NOT met'} "
+          f"({scaled:.1f} s); CPU {'met' if scaled_cpu < TARGET_S else 'NOT met'} ({scaled_cpu:.1f} s)")
     print(f"published implementation ~{PUBLISHED_S:.0f} s per 100 episodes: ratio {PUBLISHED_S / scaled:.1f}x")
 
     k = min(args.sequential, inst.episodes)

@@ -9,6 +9,7 @@ at its goal is commanded zero by the Navigator and comes to rest under those sam
 
 from __future__ import annotations
 
+import inspect
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -97,7 +98,10 @@ class BatchResult:
 
 
 class Navigator(Protocol):
-    def reset(self, batch_size: int, rng: np.random.Generator) -> None: ...
+    def reset(
+        self, batch_size: int, rng: np.random.Generator, offsets: np.ndarray | None = None
+    ) -> None: ...
+    def keep(self, rows: np.ndarray) -> None: ...
     def step(self, ego: EgoBatch, nb: NeighbourBatch) -> object: ...
 
 
@@ -146,17 +150,12 @@ class BatchSimulator:
         traj = np.empty((e, steps + 1, n, 2))
         traj[:, 0] = starts
 
-        delta = goals - starts
-        world = WorldState(
-            pos=starts.copy(),
-            vel=np.zeros_like(starts),
-            heading=np.arctan2(delta[..., 1], delta[..., 0]),
-        )
+        heading = start_headings(self.kinematics, starts, goals)
+        world = WorldState(pos=starts.copy(), vel=np.zeros_like(starts), heading=heading)
         radius = np.full((e, n), self.planning_radius)
         active = np.arange(e)
-        self.navigator.reset(e * n, np.random.default_rng(seed))
         ids = np.arange(e) if episode_ids is None else np.asarray(episode_ids)
-        _set_offsets(self.navigator, episode_offsets(seed, ids, n, self.navigator))
+        _reset(self.navigator, e * n, np.random.default_rng(seed), episode_offsets(seed, ids, n, self.navigator))
 
         for step in range(1, steps + 1):
             seen = self.observer.observe(step, active, world)
@@ -202,6 +201,17 @@ class BatchSimulator:
         return BatchResult(instances=instances, judge=self.judge, state=state, trajectories=traj)
 
 
+def start_headings(kinematics: str, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(E, N) headings at rest: a maru faces its goal (as the published code sets it up); a
+    holonomic agent's heading is that of its velocity, atan2(0, 0) = 0 at rest, as the published
+    environment reports it (it orients the first step's candidate set).
+    """
+    if kinematics == "holonomic":
+        return np.zeros(starts.shape[:2])
+    delta = goals - starts
+    return np.arctan2(delta[..., 1], delta[..., 0])
+
+
 def episode_offsets(
     seed: int, episode_ids: np.ndarray, robots: int, navigator: Navigator
 ) -> np.ndarray | None:
@@ -213,20 +223,23 @@ def episode_offsets(
     return np.concatenate(draws)
 
 
-# The Navigator keeps per-ego memory (plan offsets, current plans) sized at reset() and has no
-# public way to set offsets or drop rows; until it grows one, these two adapt its state here.
-def _set_offsets(navigator: Navigator, offsets: np.ndarray | None) -> None:
-    if offsets is not None and getattr(navigator, "_offsets", None) is not None:
+def _reset(
+    navigator: Navigator, batch_size: int, rng: np.random.Generator, offsets: np.ndarray | None
+) -> None:
+    """Reset with per-episode plan offsets where the navigator takes them.
+
+    A wrapper whose ``reset(batch_size, rng)`` has no ``offsets`` still gets them through its
+    ``_offsets`` attribute (sim/train's ImperfectActuation, until it forwards ``offsets``).
+    """
+    if offsets is None:
+        navigator.reset(batch_size, rng)
+    elif "offsets" in inspect.signature(navigator.reset).parameters:
+        navigator.reset(batch_size, rng, offsets=offsets)
+    else:
+        navigator.reset(batch_size, rng)
         navigator._offsets = offsets  # type: ignore[attr-defined]
 
 
 def _keep_rows(navigator: Navigator, rows: np.ndarray) -> None:
     """Shrink the navigator's per-ego memory to the egos still running (boolean `rows`)."""
-    keep = getattr(navigator, "keep", None)
-    if callable(keep):
-        keep(rows)
-        return
-    for name in ("_offsets", "_targets", "_alphas"):
-        value = getattr(navigator, name, None)
-        if value is not None:
-            setattr(navigator, name, value[rows])
+    navigator.keep(rows)

@@ -51,6 +51,8 @@ def make_navigator(
     if kinematics not in KINEMATICS:
         raise EvaluationError(f"unknown kinematics {kinematics!r}: use one of {', '.join(KINEMATICS)}")
     overrides: dict[str, Any] = {"goal_tolerance": judge.goal_threshold, "dt": judge.dt}
+    if kinematics == "diff-drive":
+        overrides["table"] = nav.REAL_TABLE  # the published maru code keeps its MPC on the table
     if weights is None:
         entry = presets.weight_entry(method, kinematics, robots)
         weights = CostWeights(**{k: entry[k] for k in CostWeights.model_fields})

@@ -72,7 +72,7 @@ def test_wnum_without_trained_planner_fails_clearly() -> None:
 def test_json_and_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "r.json", tmp_path / "e.png"
     proc = _maru(
-        "--method", "wnum", "--allow-untrained", "--instances", "crossing:3", "--robots", "3",
+        "--method", "wnum", "--allow-untrained", "--instances", "crossing:3", "--robots", "4",
         "--seed", "4", "--json", str(out), "--plot", str(png), "--plot-episode", "1",
     )
     assert proc.returncode == 0, proc.stderr
@@ -80,7 +80,7 @@ def test_json_and_plot(tmp_path: Path) -> None:
     data = json.loads(out.read_text())
     assert {"method", "kinematics", "robots", "episodes", "summary", "planner"} <= set(data)
     assert (data["method"], data["kinematics"], data["robots"], data["planner"]) == (
-        "wnum", "holonomic", 3, "untrained",
+        "wnum", "holonomic", 4, "untrained",
     )
     assert len(data["episodes"]) == 3
     for i, ep in enumerate(data["episodes"]):
@@ -94,3 +94,12 @@ def test_json_and_plot(tmp_path: Path) -> None:
     assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
     assert s["mean_extra_time"] == pytest.approx(np.mean([e["extra_time"] for e in data["episodes"]]))
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_wnum_loads_the_shipped_planner_by_default(tmp_path: Path) -> None:
+    assert (PLANNERS_DIR / planner_filename("holonomic", 3)).exists(), "the N = 3 planner ships"
+    out = tmp_path / "r.json"
+    proc = _maru("--method", "wnum", "--instances", "random:1", "--robots", "3", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "UNTRAINED" not in proc.stdout
+    assert json.loads(out.read_text())["planner"] == "trained"

@@ -9,6 +9,7 @@ from maru_fleet.navigation import costs
 from maru_fleet.navigation.controller import Controller, CostWeights
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+from maru_fleet.navigation.winding import winding_number
 
 
 def _ego(pos=(0.0, 0.0), vel=(0.0, 0.0), heading=0.0, goal=(3.0, 0.0)) -> EgoBatch:
@@ -29,7 +30,7 @@ def test_goal_cost_prefers_the_candidate_heading_at_the_goal() -> None:
         ego = _ego(goal=goal)
         cands = HOLONOMIC.candidates()
         traj = HOLONOMIC.rollout(ego, cands, 10, 0.1)
-        cost = costs.goal_cost(traj, ego.goal, ego.pos)
+        cost = costs.goal_cost_points(traj, ego.goal, ego.pos)
         best = HOLONOMIC.controls(ego, cands)[0, cost[0].argmin()]
         assert np.linalg.norm(best) == pytest.approx(0.8)
         err = np.angle(np.exp(1j * (np.arctan2(best[1], best[0]) - goal_angle)))
@@ -41,9 +42,102 @@ def test_goal_cost_freezes_after_the_closest_approach() -> None:
     start = np.zeros((1, 2))
     xs = np.array([0.5, 1.0, 1.5, 2.0])  # passes the goal at step 2, then moves away
     traj = np.stack((xs, np.zeros(4)), -1)[None, None]
-    assert costs.goal_cost(traj, goal, start)[0, 0] == pytest.approx(4 * (0.5 + 0 + 0 + 0))
+    assert costs.goal_cost_points(traj, goal, start)[0, 0] == pytest.approx(4 * (0.5 + 0 + 0 + 0))
     away = np.stack((-xs, np.zeros(4)), -1)[None, None]  # monotone: summed as is
-    assert costs.goal_cost(away, goal, start)[0, 0] == pytest.approx(4 * np.sum(1 + xs))
+    assert costs.goal_cost_points(away, goal, start)[0, 0] == pytest.approx(4 * np.sum(1 + xs))
+
+
+def test_goal_cost_matches_its_definition_on_random_rollouts() -> None:
+    rng = np.random.default_rng(5)
+    traj = np.cumsum(rng.uniform(-0.3, 0.3, (3, 40, 10, 2)), axis=2)  # wandering rollouts
+    traj[0, 0] = np.linspace(0.1, 1.0, 10)[:, None]  # growing: summed as is
+    goal, start = rng.uniform(-0.5, 0.5, (3, 2)), np.zeros((3, 2))
+    cost = costs.goal_cost_points(traj, goal, start)
+    for b in range(3):
+        for c in range(40):
+            d = np.linalg.norm(traj[b, c] - goal[b], axis=-1)
+            steps = np.diff(np.concatenate(([np.linalg.norm(start[b] - goal[b])], d)))
+            if not np.all(steps > 0):
+                i = int(np.argmin(d))
+                d[i:] = d[i]
+            assert cost[b, c] == pytest.approx(4.0 * d.sum(), rel=1e-12)
+
+
+def test_goal_cost_without_freezing_sums_every_distance() -> None:
+    goal = np.array([[1.0, 0.0]])
+    xs = np.array([0.5, 1.0, 1.5, 2.0])
+    traj = np.stack((xs, np.zeros(4)), -1)[None, None]
+    cost = costs.goal_cost_points(traj, goal, np.zeros((1, 2)), freeze=False)[0, 0]
+    assert cost == pytest.approx(4 * (0.5 + 0 + 0.5 + 1.0))
+
+
+def _loop_interactions(traj, nb_traj, nb_vel, valid, ego_pos, nb_pos):
+    """Density and windings one candidate, step and neighbour at a time (the definitions)."""
+    b, c, h = traj.shape[:3]
+    m = nb_traj.shape[1]
+    density = np.zeros((b, c))
+    wind = np.zeros((b, c, m))
+    for i in range(b):
+        n_valid = max(valid[i].sum(), 1)
+        for j in range(m):
+            vx, vy = nb_vel[i, j]
+            theta = np.arctan2(vy, vx)
+            for k in range(c):
+                prev = nb_pos[i, j] - ego_pos[i]
+                for t in range(h):
+                    dx, dy = traj[i, k, t] - nb_traj[i, j, t]
+                    along = dx * np.cos(theta) + dy * np.sin(theta)
+                    side = -dx * np.sin(theta) + dy * np.cos(theta)
+                    sig = costs.SIGMA_AHEAD if along > 0 else costs.SIGMA_BEHIND
+                    g = np.exp(-(along**2 / (2 * sig**2) + side**2 / (2 * costs.SIGMA_SIDE**2)))
+                    density[i, k] += valid[i, j] * g / n_valid
+                    cur = nb_traj[i, j, t] - traj[i, k, t]
+                    inc = np.arctan2(prev[0] * cur[1] - prev[1] * cur[0], prev @ cur)
+                    wind[i, k, j] += inc / (2 * np.pi)
+                    prev = cur
+    return density, wind
+
+
+def test_fused_interactions_match_the_definitions_in_every_chunking(monkeypatch) -> None:
+    rng = np.random.default_rng(3)
+    b, c, h, m = 5, 6, 4, 3
+    traj = rng.uniform(-1, 1, (b, c, h, 2))
+    nb_traj = rng.uniform(-1, 1, (b, m, h, 2))
+    nb_vel = rng.uniform(-0.5, 0.5, (b, m, 2))
+    nb_vel[0, 0] = 0.0  # standing still: faces +x
+    valid = rng.uniform(size=(b, m)) > 0.3
+    ego_pos, nb_pos = rng.uniform(-1, 1, (b, 2)), rng.uniform(-1, 1, (b, m, 2))
+    want_d, want_w = _loop_interactions(traj, nb_traj, nb_vel, valid, ego_pos, nb_pos)
+    args = (costs.as_complex(traj).transpose(0, 2, 1), costs.as_complex(nb_traj).transpose(0, 2, 1),
+            costs.neighbour_frames(costs.as_complex(nb_vel)), costs.neighbour_weights(valid),
+            (costs.as_complex(ego_pos), costs.as_complex(nb_pos)))
+    for chunk_egos in (1, 2, b):
+        monkeypatch.setattr(costs, "CHUNK_ELEMENTS", chunk_egos * c * (h + 1) * m)
+        density, wind = costs.interactions(*args)
+        np.testing.assert_allclose(density, want_d, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(wind, want_w, atol=1e-5)
+        np.testing.assert_allclose(costs.obstacle_density_points(traj, nb_traj, nb_vel, valid),
+                                   want_d, rtol=1e-5, atol=1e-6)
+
+
+def test_windings_count_cut_crossings_and_exact_reversals_like_the_definition() -> None:
+    # offsets on the cut (theta = pi), exact reversals through the neighbour (+pi), full turns
+    t = np.linspace(0.0, 2.2 * np.pi, 9)
+    paths = [
+        np.stack((np.linspace(-2.0, 2.5, 9), np.zeros(9)), -1),  # straight through, on the axis
+        np.stack((np.linspace(2.0, -2.5, 9), np.zeros(9)), -1),
+        np.stack((-np.ones(9), np.linspace(1.0, -1.0, 9)), -1),  # across the cut, via theta = pi
+        np.stack((np.cos(t), np.sin(t)), -1),  # more than one turn counter-clockwise
+        np.stack((np.cos(-t), np.sin(-t)), -1),
+        np.stack((np.linspace(-1.0, 1.0, 9), np.linspace(-1.0, 1.0, 9)), -1),  # diagonal reversal
+    ]
+    for vel in (0.0, 0.7j, -0.3):  # the neighbour's frame turns the offsets, not the windings
+        for rel in paths:  # rel = neighbour - ego; the neighbour stands at 0, the ego moves
+            ego = costs.as_complex(-rel)
+            _, w = costs.interactions(ego[None, 1:, None], np.zeros((1, 8, 1), complex),
+                                      costs.neighbour_frames(np.array([[vel]])), np.ones((1, 1)),
+                                      (ego[:1], np.zeros((1, 1), complex)))
+            assert w[0, 0, 0] == pytest.approx(winding_number(rel), abs=1e-6)
 
 
 def test_obstacle_cost_is_larger_ahead_of_a_moving_neighbour_than_behind() -> None:
@@ -54,13 +148,13 @@ def test_obstacle_cost_is_larger_ahead_of_a_moving_neighbour_than_behind() -> No
     ahead = np.array([[[[d, 0.0]]]])
     behind = np.array([[[[-d, 0.0]]]])
     side = np.array([[[[0.0, d]]]])
-    a = costs.obstacle_density(ahead, nb_traj, vel, valid)[0, 0]
-    b = costs.obstacle_density(behind, nb_traj, vel, valid)[0, 0]
-    s = costs.obstacle_density(side, nb_traj, vel, valid)[0, 0]
+    a = costs.obstacle_density_points(ahead, nb_traj, vel, valid)[0, 0]
+    b = costs.obstacle_density_points(behind, nb_traj, vel, valid)[0, 0]
+    s = costs.obstacle_density_points(side, nb_traj, vel, valid)[0, 0]
     assert a > s > b > 0.0
     assert a == pytest.approx(np.exp(-0.5 * (d / 0.5) ** 2))
     # orientation follows the neighbour's velocity
-    turned = costs.obstacle_density(side, nb_traj, np.array([[[0.0, 0.5]]]), valid)[0, 0]
+    turned = costs.obstacle_density_points(side, nb_traj, np.array([[[0.0, 0.5]]]), valid)[0, 0]
     assert turned == pytest.approx(a)
 
 
@@ -68,8 +162,8 @@ def test_obstacle_cost_ignores_padding() -> None:
     traj = np.array([[[[0.3, 0.0]]]])
     nb_traj = np.array([[[[0.0, 0.0]], [[0.3, 0.0]]]])
     vel = np.zeros((1, 2, 2))
-    one = costs.obstacle_density(traj, nb_traj[:, :1], vel[:, :1], np.ones((1, 1), bool))
-    padded = costs.obstacle_density(traj, nb_traj, vel, np.array([[True, False]]))
+    one = costs.obstacle_density_points(traj, nb_traj[:, :1], vel[:, :1], np.ones((1, 1), bool))
+    padded = costs.obstacle_density_points(traj, nb_traj, vel, np.array([[True, False]]))
     np.testing.assert_allclose(one, padded)
 
 
@@ -77,7 +171,7 @@ def test_boundary_cost_grows_towards_a_wall() -> None:
     table = (-4.0, 3.6, -2.6, 2.6)
     xs = np.array([0.0, 2.5, 3.0, 3.4, 3.6, 3.8])
     traj = np.stack((xs, np.zeros_like(xs)), -1)[None, :, None, :]  # (1, C, 1, 2)
-    cost = costs.boundary_density(traj, table)[0]
+    cost = costs.boundary_density_points(traj, table)[0]
     assert np.all(np.diff(cost) > 0)
     assert cost[0] < 1e-10
     assert cost[-1] > 0.25  # past the wall the term exceeds its value on the wall
@@ -90,7 +184,7 @@ def test_winding_cost_prefers_the_side_matching_the_target_sign() -> None:
     cands = HOLONOMIC.candidates()
     traj = HOLONOMIC.rollout(ego, cands, 10, 0.1)
     nb_traj = nb.pos[:, :, None, :] + 0.1 * np.arange(1, 11)[None, None, :, None] * nb.vel[:, :, None, :]
-    w = costs.predicted_windings(ego.pos, traj, nb.pos, nb_traj)[0, :, 0]
+    w = costs.predicted_windings_points(ego.pos, traj, nb.pos, nb_traj)[0, :, 0]
     side = HOLONOMIC.controls(ego, cands)[0, :, 1]  # >0: the ego moves left (+y)
     for target in (0.5, -0.5):
         cost = costs.winding_cost(w[None, :, None], np.array([[target]]), np.ones((1, 1)),

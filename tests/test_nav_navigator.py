@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from maru_fleet.navigation import presets
+from maru_fleet.navigation import navigator, presets
 from maru_fleet.navigation.controller import CostWeights
 from maru_fleet.navigation.navigator import make_navigator
-from maru_fleet.navigation.planner import PlannerUnavailable, untrained_planner
+from maru_fleet.navigation.planner import PlannerUnavailable, load_planner, untrained_planner
 from maru_fleet.navigation.robots import HOLONOMIC
 from maru_fleet.navigation.state import world_to_batches
 
@@ -111,7 +111,9 @@ def test_batch_decided_together_equals_each_alone(method: str) -> None:
                                    atol=1e-12)
 
 
-def test_wnum_without_trained_weights_says_what_to_do() -> None:
+def test_wnum_without_trained_weights_says_what_to_do(monkeypatch, tmp_path: Path) -> None:
+    # as if no planner had been shipped for this setting
+    monkeypatch.setattr(navigator, "load_planner", lambda k, n: load_planner(k, n, tmp_path))
     with pytest.raises(PlannerUnavailable, match="maru train.*--allow-untrained"):
         make_navigator("wnum", "holonomic", 9)
     nav = make_navigator("wnum", "holonomic", 9, allow_untrained=True)

@@ -103,16 +103,25 @@ def test_holonomic_step_smooths_the_command() -> None:
     assert heading[0] == pytest.approx(np.arctan2(0.4, 0.1))
 
 
-def test_holonomic_rollout_keeps_velocity_and_ramps_the_command() -> None:
-    ego = _ego([[1.0, 1.0]], [[0.5, 0.0]], [0.0])
+def test_holonomic_rollout_keeps_velocity_ramps_and_reaims_the_command() -> None:
+    ego = _ego([[1.0, 1.0]], [[0.5, 0.0]], [0.3])
     cands = HOLONOMIC.candidates()
     traj = HOLONOMIC.rollout(ego, cands, 10, 0.1)
     u = HOLONOMIC.controls(ego, cands)[0]
+    speed = np.linalg.norm(u, axis=-1, keepdims=True)
+    aim = ego.pos + 10.0 * 1.0 * u  # 10 horizons (1 s each) of travel along the candidate
     p, v = np.repeat(ego.pos, 80, 0), np.repeat(ego.vel, 80, 0)
     for k in range(10):
-        v = v + 0.1 * u
+        to_aim = aim - p
+        dist = np.linalg.norm(to_aim, axis=-1, keepdims=True)
+        r = np.where(speed > 0, speed * to_aim / np.where(dist > 0, dist, 1.0), 0.0)
+        v = v + 0.1 * r
         p = p + 0.1 * v
         np.testing.assert_allclose(traj[0, :, k], p, atol=1e-12)
+    # the drift of the current velocity bends the rollout back towards the candidate's line
+    straight = ego.pos + 1.0 * ego.vel + 0.55 * u
+    assert np.all(np.isfinite(traj))
+    assert np.abs(traj[0, :, -1] - straight).max() > 1e-3
 
 
 def test_unknown_kinematics_says_what_exists() -> None:

@@ -21,6 +21,9 @@ from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
 MPC_MODES = ("vanilla", "tmpc", "wnum")
 OBSTACLE_NORM = 1.0 / 0.5**2
 WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
+# The published holonomic goal cost freezes after the closest approach; its differential-drive
+# variant sums the distances as they are (and computes a heading term it never adds).
+FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
 
 
 def goal_norm(horizon_s: float) -> float:
@@ -77,6 +80,7 @@ class Controller:
         self._goal_w = weights.goal * goal_norm(horizon * dt)
         self._obs_w = weights.obstacle * OBSTACLE_NORM
         self._wind_w = weights.winding * WINDING_NORM
+        self._freeze_goal = FREEZE_GOAL[model.name]
 
     def evaluate(
         self,
@@ -86,18 +90,29 @@ class Controller:
         alphas: np.ndarray | None = None,
     ) -> Evaluation:
         """All cost terms (B, C) and the chosen controls; targets/alphas are (B, M) per nb slot."""
-        traj = self.model.rollout(ego, self.candidates, self.horizon, self.dt)
-        nb_traj = self.predictor.predict(nb, self.horizon, self.dt)
+        traj = self.model.rollout_complex(ego, self.candidates, self.horizon, self.dt)
+        predicted = self.predictor.predict(nb, self.horizon, self.dt)  # (B, M, H, 2)
+        nb_traj = costs.as_complex(predicted).transpose(0, 2, 1)  # (B, H, M)
+        ego_pos = costs.as_complex(ego.pos)
 
-        goal = self._goal_w * costs.shift_to_best(costs.goal_cost(traj, ego.goal, ego.pos))
-        density = costs.obstacle_density(traj, nb_traj, nb.vel, nb.valid)
+        goal = costs.goal_cost(traj, costs.as_complex(ego.goal), ego_pos, self._freeze_goal)
+        goal = self._goal_w * costs.shift_to_best(goal)
+        winds = self.mode != "vanilla" and self._wind_w > 0.0 and bool(nb.valid.any())
+        density, w = costs.interactions(
+            traj,
+            nb_traj,
+            costs.neighbour_frames(costs.as_complex(nb.vel)),
+            costs.neighbour_weights(nb.valid),
+            (ego_pos, costs.as_complex(nb.pos)) if winds else None,
+        )
         if self.table is not None and self.weights.boundary > 0.0:
-            density = density + self.weights.boundary * costs.boundary_density(traj, self.table)
-        obstacle = self._obs_w * costs.shift_to_best(density**2)
+            density += self.weights.boundary * costs.boundary_density(traj, self.table)
+        density *= density
+        obstacle = self._obs_w * costs.shift_to_best(density)
 
-        winding = np.zeros_like(goal)
-        if self.mode != "vanilla" and self._wind_w > 0.0 and nb.valid.any():
-            w = costs.predicted_windings(ego.pos, traj, nb.pos, nb_traj)
+        if w is None:
+            winding = np.zeros_like(goal)
+        else:
             if self.mode == "tmpc":
                 raw = costs.tmpc_winding_cost(w, nb.valid)
             else:
@@ -106,7 +121,8 @@ class Controller:
                 raw = costs.winding_cost(w, targets, alphas, nb.valid)
             winding = self._wind_w * costs.shift_to_best(raw)
 
-        total = goal + obstacle + winding
+        total = goal + obstacle
+        total += winding
         best = total.argmin(axis=-1)
         controls = self.model.controls(ego, self.candidates)[np.arange(ego.size), best]
         return Evaluation(total, goal, obstacle, winding, best, np.array(controls))

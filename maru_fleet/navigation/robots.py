@@ -4,12 +4,12 @@ Two models, as in the paper's experiments and the published code:
 
 * ``HOLONOMIC`` - control = world-frame velocity command (ux, uy), |u| <= 0.8. The environment
   smooths the command, v' = (u + v) / 2, and advances p += (v + v') / 2 * dt; the MPC rollout,
-  as in the published code, keeps the current velocity and ramps the command in
-  (closed form, no loop over steps).
+  as in the published code, keeps the current velocity, ramps the command in and re-aims it at
+  each step at a far point along the candidate's direction.
 * ``DIFF_DRIVE`` (maru) - control = (v, psi), linear speed and angular rate, with wheel limits
   |v +- psi / 7.5| <= 0.6; the paper's midpoint-heading equation.
 
-Candidates are held constant over the horizon. Holonomic candidates are expressed in the ego's
+Diff-drive candidates are held constant over the horizon; holonomic ones keep their speed. Holonomic candidates are expressed in the ego's
 heading frame (16 headings offset by half a step x 5 speeds) and turned into world-frame
 commands by ``controls(ego, candidates)``; diff-drive candidates are frame-free (v, psi).
 The batch simulator and the simulated driver integrate with exactly ``step``.
@@ -32,6 +32,7 @@ DIFF_DRIVE_V_PREF = 0.6
 DIFF_DRIVE_TURN_SCALE = 7.5  # psi = (r - l) / 2 * 7.5 for wheel speeds (l, r)
 DIFF_DRIVE_WHEEL_STEPS = (-1.0, -0.9, -0.8, -0.7, 0.0, 0.7, 0.8, 0.9, 1.0)
 HOLONOMIC_STOP_SPEED = 1e-4
+AIM_HORIZONS = 10.0  # the published rollout aims each candidate 10 horizons' travel ahead
 
 
 class RobotModel(Protocol):
@@ -48,6 +49,10 @@ class RobotModel(Protocol):
         self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
     ) -> np.ndarray: ...
 
+    def rollout_complex(
+        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
+    ) -> np.ndarray: ...
+
     def clamp(self, u: np.ndarray) -> np.ndarray: ...
 
     def step(
@@ -61,7 +66,7 @@ def _as_complex(points: np.ndarray) -> np.ndarray:
 
 
 def _as_points(z: np.ndarray) -> np.ndarray:
-    """(...) complex as (..., 2) float (x, y), a zero-copy view."""
+    """(...) complex as (..., 2) float (x, y), a zero-copy view when contiguous."""
     return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
 
 
@@ -94,17 +99,37 @@ class HolonomicModel:
         return _as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None]
 
     def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2) after steps 1..H under each constant command.
+        """Predicted positions (B, C, H, 2) after steps 1..H (see ``rollout_complex``)."""
+        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
 
-        As the published MPC models the ego: the current velocity persists and the command
-        ramps in, v_k = v_0 + k dt u, p_k = p_0 + dt (k v_0 + dt u k (k + 1) / 2).
+    def rollout_complex(
+        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
+    ) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex x + iy, as the published MPC models the ego.
+
+        Each candidate aims at a far point, p_0 + 10 T u (T the horizon in seconds), and every
+        step re-aims the command at it from where the ego has got to: r_k = |u| unit(aim -
+        p_{k-1}); the current velocity persists and the command ramps in, v_k = v_{k-1} + dt r_k,
+        p_k = p_{k-1} + dt v_k. Re-aiming makes each step depend on the last, hence the loop over
+        the H steps (vectorised over egos and candidates). With V = dt v the step is
+        V_k = V_{k-1} + dt^2 |u| unit(aim - p_{k-1}), p_k = p_{k-1} + V_k.
         """
         u = self._world_complex(ego, candidates)  # (B, C)
-        k = np.arange(1, horizon + 1, dtype=float)
-        drift = _as_complex(ego.pos)[:, None] + (dt * k)[None, :] * _as_complex(ego.vel)[:, None]
-        traj = u[:, :, None] * (dt * dt * k * (k + 1.0) / 2.0)
-        traj += drift[:, None, :]
-        return _as_points(traj)
+        speed = np.abs(_as_complex(candidates))  # (C,)
+        # a zero-speed candidate never moves its aim off p_0: shift it so unit() stays finite
+        last = (AIM_HORIZONS * horizon * dt) * u + (speed == 0.0)  # D_0 = aim - p_0
+        aim = _as_complex(ego.pos)[:, None] + last
+        gain = (dt * dt) * speed
+        # track D_k = aim - p_k: V_k = V_{k-1} + gain unit(D_{k-1}), D_k = D_{k-1} - V_k
+        to_aim = np.empty((u.shape[0], horizon, u.shape[1]), dtype=np.complex128)
+        step = np.broadcast_to(dt * _as_complex(ego.vel)[:, None], u.shape).copy()
+        scale = np.empty(u.shape, dtype=np.float64)
+        push = np.empty_like(u)
+        for k in range(horizon):
+            np.divide(gain, np.abs(last, out=scale), out=scale)
+            step += np.multiply(last, scale, out=push)
+            last = np.subtract(last, step, out=to_aim[:, k])
+        return np.subtract(aim[:, None, :], to_aim, out=to_aim)
 
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Commands scaled onto the disc |u| <= v_max."""
@@ -150,14 +175,21 @@ class DiffDriveModel:
         return np.broadcast_to(candidates[None], (ego.size,) + candidates.shape)
 
     def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2): each step moves along the midpoint heading."""
+        """Predicted positions (B, C, H, 2) (see ``rollout_complex``)."""
+        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
+
+    def rollout_complex(
+        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
+    ) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex: each step moves along the midpoint heading."""
         v = candidates[:, 0]
         psi = candidates[:, 1]
         half = np.arange(horizon, dtype=float) + 0.5  # midpoint of step i: theta0 + (i + 1/2) psi dt
-        turn = np.exp(1j * (half[None, :] * (psi * dt)[:, None]))  # (C, H), shared by all egos
-        step = (v * dt)[:, None] * turn
-        start = _as_complex(ego.pos)[:, None, None]
-        return _as_points(start + np.exp(1j * ego.heading)[:, None, None] * np.cumsum(step, axis=1))
+        turn = np.exp(1j * (half[:, None] * (psi * dt)[None, :]))  # (H, C), shared by all egos
+        path = np.cumsum((v * dt)[None, :] * turn, axis=0)
+        out = np.exp(1j * ego.heading)[:, None, None] * path
+        out += _as_complex(ego.pos)[:, None, None]
+        return out
 
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Each wheel speed clipped to +-v_pref (what the robot's firmware does)."""
