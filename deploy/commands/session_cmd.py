@@ -16,7 +16,7 @@ METHODS = ("auto", "vanilla", "tmpc", "wnum", "orca")
 
 
 def session_lab(base, driver: str | None, robots: int | None, method: str | None, speed: float | None,
-                allow_untrained: bool, fresh_port: bool):
+                allow_untrained: bool, fresh_port: bool, occlude: str | None = None):
     """The lab of this session: the configuration with the command-line overrides applied."""
     from maru_fleet.config import ConfigError, RobotConfig, parse_lab_config
 
@@ -36,6 +36,10 @@ def session_lab(base, driver: str | None, robots: int | None, method: str | None
         data["sim"] = {**data["sim"], "speed": speed}
     if allow_untrained:
         data["allow_untrained"] = True
+    if occlude is not None:
+        if data["driver"] != "sim":
+            raise fail("--occlude blacks out the simulated pattern: use it with --driver sim")
+        data["sim"] = {**data["sim"], "occlude": occlude}
     if fresh_port and data["driver"] == "sim":
         data["router"] = free_loopback_endpoint()
     try:
@@ -75,6 +79,8 @@ def register(app: typer.Typer) -> None:
                                          "(actions continue, reposition, pause; default success=continue, "
                                          "collision/timeout=reposition, tipped/lost=pause)"),
         teleport: bool = typer.Option(False, help="sim: teleport to each episode's starts instead of driving there"),
+        occlude: Optional[str] = typer.Option(None, "--occlude", help="sim: black out the pattern for robots "
+                                              "'2,5' or a region 'XMIN:XMAX,YMIN:YMAX'; the camera takes over"),
         reposition_timeout: float = typer.Option(60.0, help="seconds the fleet may take to drive to the starts"),
         run_dir: Optional[Path] = typer.Option(None, help="where logs go (default runs/session-DATE-TIME)"),
     ) -> None:
@@ -116,7 +122,7 @@ def register(app: typer.Typer) -> None:
             inst = parse_spec(instances, KINEMATICS, robots=n, seed=seed, default_robots=n or len(base.robots))
         except InstanceError as error:
             raise fail(str(error)) from None
-        lab = session_lab(base, driver, inst.robots, method, speed, allow_untrained, fresh_port=True)
+        lab = session_lab(base, driver, inst.robots, method, speed, allow_untrained, fresh_port=True, occlude=occlude)
         if teleport and lab.driver != "sim":
             raise fail("--teleport moves simulated robots only; real robots drive to their starts")
         rules = JudgeRules(goal_threshold=lab.goal_tolerance, collision_distance=2 * lab.physical_radius,
