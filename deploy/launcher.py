@@ -6,12 +6,19 @@ of a run. A child that dies unexpectedly is restarted with a growing backoff and
 logged; `stop_all` asks every child to stop (SIGTERM: agents zero their wheels) and kills
 stragglers.
 
+Children start in sessions of their own (a Ctrl-C at the console reaches the supervisor alone,
+which e-stops first and then stops them), so on Linux each asks the kernel for a SIGTERM when
+the supervisor dies (PR_SET_PDEATHSIG): a SIGKILLed supervisor leaves no fleet running behind
+it. The kernel sends that signal when the *thread* that started the child ends, so every child
+is started by the supervisor's own watcher thread, which lives until every child is stopped.
+
 Run as `python -m deploy.launcher MODULE ARGS...` it runs one `deploy.commands` module on its
 own, which keeps each child's start-up to the imports that command needs.
 """
 
 from __future__ import annotations
 
+import ctypes
 import importlib
 import logging
 import os
@@ -26,6 +33,36 @@ from pathlib import Path
 from typing import TextIO
 
 log = logging.getLogger(__name__)
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+DEATH_SIGNAL = signal.SIGTERM  # what a child gets when its supervisor dies: agents and drivers stop their robots
+
+
+def _load_prctl() -> Callable[..., int] | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    return prctl
+
+
+_PRCTL = _load_prctl()  # looked up here, not between fork and exec
+
+
+def _die_with_parent(parent: int) -> Callable[[], None] | None:
+    """A preexec_fn arming the death signal; it exits at once if `parent` died before it was armed."""
+    prctl = _PRCTL
+    if prctl is None:
+        return None
+    death = int(DEATH_SIGNAL)
+
+    def arm() -> None:
+        prctl(PR_SET_PDEATHSIG, death, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return arm
 
 
 def command_argv(module: str, *args: str) -> list[str]:
@@ -62,6 +99,7 @@ class _Child:
     restart_at: float | None = None
     reader: threading.Thread | None = None
     log_file: TextIO | None = None
+    spawn_error: BaseException | None = None
 
 
 @dataclass
@@ -97,6 +135,10 @@ class Supervisor:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._children: dict[str, _Child] = {}
         self._lock = threading.Lock()
+        self._spawned = threading.Condition(self._lock)
+        self._pending: list[_Child] = []
+        self._wake = threading.Event()
+        self._closed = threading.Event()
         self._out_lock = threading.Lock()
         self._combined = open(self.log_dir / "all.log", "a", buffering=1)
         self._stopping = False
@@ -126,7 +168,7 @@ class Supervisor:
             child.log_file = open(self.log_dir / f"{spec.name}.log", "a", buffering=1)
         child.proc = subprocess.Popen(
             spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=env, text=True, bufsize=1, start_new_session=True,
+            env=env, text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent(os.getpid()),
         )
         child.started_at = time.monotonic()
         child.restart_at = None
@@ -141,13 +183,20 @@ class Supervisor:
             self._emit(child.spec.name, line)
 
     def start(self, spec: ChildSpec) -> None:
-        """Start a child (its name must be new)."""
+        """Start a child (its name must be new); the watcher thread spawns it, this waits for that."""
         with self._lock:
+            if self._stopping:
+                raise RuntimeError(f"cannot start {spec.name!r}: the supervisor is stopping")
             if spec.name in self._children:
                 raise ValueError(f"a child named {spec.name!r} is already supervised")
             child = _Child(spec)
-            self._children[spec.name] = child
-            self._spawn(child)
+            self._children[spec.name] = child  # before the wait, so a stop_all meanwhile stops it too
+            self._pending.append(child)
+            self._wake.set()
+            self._spawned.wait_for(lambda: child.proc is not None or child.spawn_error is not None)
+            if child.spawn_error is not None:
+                del self._children[spec.name]
+                raise child.spawn_error
         self._emit("supervisor", f"started {spec.name} (pid {child.proc.pid})")
 
     def pid(self, name: str) -> int | None:
@@ -165,11 +214,19 @@ class Supervisor:
             return child is not None and child.proc is not None and child.proc.poll() is None
 
     def _watch(self) -> None:
-        while True:
-            time.sleep(0.05)
+        while not self._closed.is_set():
+            self._wake.wait(0.05)
+            self._wake.clear()
             with self._lock:
+                for child in self._pending:
+                    try:
+                        self._spawn(child)
+                    except Exception as error:  # handed to the caller of start()
+                        child.spawn_error = error
+                self._pending.clear()
+                self._spawned.notify_all()
                 if self._stopping:
-                    return
+                    continue
                 now = time.monotonic()
                 for child in self._children.values():
                     self._check(child, now)
@@ -214,6 +271,9 @@ class Supervisor:
         for child in self._children.values():
             if child.reader is not None:
                 child.reader.join(1.0)
+        self._closed.set()  # only now: the watcher's end sends the death signal to what it started
+        if threading.current_thread() is not self._watcher:
+            self._watcher.join(1.0)
 
     def close(self) -> None:
         """Stop every child and close the log files."""

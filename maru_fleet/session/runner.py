@@ -30,7 +30,9 @@ class SessionError(RuntimeError):
 @dataclass(frozen=True)
 class RunnerSettings:
     goal_repeat: float = 1.0  # fleet seconds between re-sent goals
-    snapshot_timeout: float = 5.0  # wall seconds without a snapshot before giving up
+    # wall seconds without a snapshot before giving up: outlasts a supervised restart of the
+    # pose server or driver (backoff up to 8 s plus start-up on a loaded machine)
+    snapshot_timeout: float = 40.0
 
 
 class SessionRunner:
