@@ -84,7 +84,7 @@ class Fleet:
         self.skip_agents = list(skip_agents)
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.lab = lab = with_sim_camera_files(lab, self.run_dir / "calibration")
+        self.lab = lab = with_sim_camera_files(lab, (self.run_dir / "calibration").resolve())
         self.lab_file = self.run_dir / "lab.yaml"
         self.lab_file.write_text(yaml.safe_dump(lab.model_dump(mode="json"), sort_keys=False))
         self.endpoint = local_endpoint(lab.router)
