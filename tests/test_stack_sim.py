@@ -35,7 +35,7 @@ def run_session(lab, tmp_path: Path, episodes: int) -> tuple[list, Path]:
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize(
     ("fake_cradle", "speed", "episodes"),
-    [(False, 3.0, 4), (True, 2.0, 2)],  # the pty path costs two more processes: one crossing, one random
+    [(False, 3.0, 4), (True, 2.0, 4)],  # the pty path costs two more processes, so it runs slower
     ids=["sim-driver", "serial-over-pty"],
 )
 def test_continuous_session_five_robots(tmp_path: Path, fake_cradle: bool, speed: float, episodes: int) -> None:
