@@ -44,6 +44,11 @@ def bus_config(prefix: str, connect: list[str] | None, listen: list[str] | None,
         raise fail(errors()[0]["msg"] if callable(errors) else str(error)) from None
 
 
+def lab_bus_config(lab, prefix: str | None, connect: list[str] | None, listen: list[str] | None):
+    """The bus of a process: the command-line prefix and endpoints over the lab's, if any."""
+    return bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+
+
 def free_loopback_endpoint() -> str:
     """A router endpoint on a free loopback port, so a demo never collides with a running lab."""
     import socket

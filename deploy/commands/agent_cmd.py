@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
 
 
 def register(app: typer.Typer) -> None:
@@ -56,7 +56,7 @@ def register(app: typer.Typer) -> None:
             core = build_core(settings)
         except AgentError as error:
             raise fail(str(error)) from None
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:

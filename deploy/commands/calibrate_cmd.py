@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, lab_bus_config, load_config_or_exit, stop_on_signals
 
 if TYPE_CHECKING:
     import numpy as np
@@ -221,7 +221,7 @@ def _register_wheels(calibrate: typer.Typer) -> None:
             current = WheelModel.load(path) if path.is_file() else DEFAULT_WHEELS
         except ValueError as error:
             raise fail(str(error)) from None
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:

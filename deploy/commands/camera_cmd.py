@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
 
 
 def parse_marker_map(text: str | None) -> dict[int, int] | None:
@@ -84,7 +84,7 @@ def register(app: typer.Typer) -> None:
             pace = fps or (entry.fps if entry else 8.0)
         else:
             pace = (fps or file_fps(capture)) if is_file else None
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:

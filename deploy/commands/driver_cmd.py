@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
 
 
 def _parse_ids(text: str | None) -> tuple[int, ...]:
@@ -103,7 +103,7 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as error:
             raise fail(_first_error(error)) from None
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:
@@ -139,7 +139,7 @@ def register(app: typer.Typer) -> None:
             driver_config = SerialDriverConfig(ports=ports, robots=ids, limits=_limits(max_byte, watchdog_ms))
         except ValueError as error:
             raise fail(_first_error(error)) from None
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus, SerialDriver(driver_config, bus):

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
 
 
 def register(app: typer.Typer) -> None:
@@ -47,7 +47,7 @@ def register(app: typer.Typer) -> None:
             lost_after=lost_after or (lab.rates.lost_after if lab else 1.0),
         )
         hz = rate or (lab.rates.pose_hz if lab else 20.0)
-        cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+        cfg = lab_bus_config(lab, prefix, connect, listen)
         stop = stop_on_signals()
         try:
             with Bus(cfg) as bus:
