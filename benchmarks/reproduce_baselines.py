@@ -3,7 +3,8 @@
     python3 benchmarks/reproduce_baselines.py [--episodes K] [--methods vanilla,tmpc] [--out FILE.md]
 
 Runs every holonomic file (N = 3, 5, 7, 9; Random and Crossing) and maru-n7-continuous.npy
-(diff-drive) with the weights in maru_fleet/navigation/weights.json and prints a Markdown table
+(diff-drive) with the authors' weights (the "published" configurations in
+maru_fleet/navigation/weights.json, whatever a setting's default) and prints a Markdown table
 of ours beside the published numbers read from ../shared/benchmarks/README.md.
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from maru_fleet.navigation.presets import PUBLISHED  # noqa: E402
 from sim.evaluate import evaluate  # noqa: E402
 from sim.instances import load, shared_benchmarks  # noqa: E402
 
@@ -66,7 +68,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "holonomic", inst)
+            report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED)
             wall = time.perf_counter() - t0
             s = report.summary
             pub = published.get((n, kind), {}).get(COLUMNS[method], "?")
@@ -81,7 +83,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "diff-drive", inst)
+            report = evaluate(method, "diff-drive", inst, weights_name=PUBLISHED)
             wall = time.perf_counter() - t0
             s = report.summary
             first = report.episodes[:20]

@@ -69,7 +69,8 @@ class Life:
     samples: list[tuple[float, float]] = field(default_factory=list)
 
     def growth(self) -> float:
-        return self.samples[-1][1] - self.samples[0][1] if self.samples else 0.0
+        """Peak RSS over the baseline, not the last sample: a process shrinks while it stops."""
+        return max(mb for _, mb in self.samples) - self.samples[0][1] if self.samples else 0.0
 
 
 class SupervisorLog:
@@ -163,8 +164,9 @@ class Garbage:
         return key
 
     def prime(self, rng: random.Random) -> None:
-        """Five payloads of each refused kind on every topic: every process reaches the high-water
-        mark of its receive buffers (about 20 MB on its first oversized payloads) before its baseline."""
+        """Five payloads of each refused kind on every topic, so that every process has seen each kind
+        before its baseline. That step was about 20 MB per process while Zenoh's shared memory was on
+        (the sender's pool mapped by every receiver); it is now about 1 MB."""
         for _ in range(5):
             for key in self.topics:
                 for kind in ("malformed", "invalid", "version", "oversized"):

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
@@ -15,6 +18,12 @@ DEFAULT_CONFIG = CONFIGS_DIR / "sim-7.yaml"
 
 CONNECT_HELP = "Zenoh endpoint to connect to (repeatable), e.g. tcp/ROUTER_HOST:7447 from another machine"
 LISTEN_HELP = "Zenoh endpoint to listen on (repeatable); from another machine use an address the fleet can reach"
+
+# The options every fleet process takes, declared once.
+ConfigOption = Annotated[Optional[Path], typer.Option("--config", help="lab configuration to take settings from")]
+PrefixOption = Annotated[Optional[str], typer.Option("--prefix", help="key prefix of the fleet (default maru)")]
+ConnectOption = Annotated[Optional[list[str]], typer.Option("--connect", help=CONNECT_HELP)]
+ListenOption = Annotated[Optional[list[str]], typer.Option("--listen", help=LISTEN_HELP)]
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:
@@ -68,3 +77,29 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
+
+
+@contextmanager
+def fleet_bus(lab, prefix: str | None, connect: list[str] | None, listen: list[str] | None) -> Iterator[tuple]:
+    """(bus, stop) for a fleet process: its bus, and an event set by SIGINT/SIGTERM.
+
+    A bus error, at start or while running, ends the command with a one-line error.
+    """
+    from maru_fleet.bus import Bus, BusError
+
+    cfg = lab_bus_config(lab, prefix, connect, listen)
+    stop = stop_on_signals()
+    try:
+        with Bus(cfg) as bus:
+            yield bus, stop
+    except BusError as error:
+        raise fail(str(error)) from None
+
+
+def following_clock(bus):
+    """A FleetClock that follows the fleet clock published on `bus` (sim speed, pauses)."""
+    from maru_fleet.clock import FleetClock
+
+    clock = FleetClock()
+    clock.follow(bus)
+    return clock

@@ -43,6 +43,7 @@ class AgentSettings:
     table: tuple[float, float, float, float] | None = (-4.0, 3.6, -2.6, 2.6)
     wheels: Path | None = None
     planner: Path | None = None
+    weights: str | None = None  # named cost-weights configuration; None: the setting's default
     allow_untrained: bool = False
     seed: int = 0
     health_period: float = 1.0  # wall seconds between health lines
@@ -73,16 +74,20 @@ def _planner(settings: AgentSettings) -> tuple[object | None, str]:
 def build_core(settings: AgentSettings) -> AgentCore:
     """The agent's decision state: navigator for the method, wheel calibration, stop rules."""
     from maru_fleet.navigation.navigator import NavConfig, Navigator
-    from maru_fleet.navigation.presets import default_weights
+    from maru_fleet.navigation.presets import WeightsError, default_weights
 
     planner, method = (None, settings.method)
     if settings.method in ("auto", "wnum"):
         planner, method = _planner(settings)
     timed = TimedPlanner(planner) if planner is not None else None
+    try:
+        weights = default_weights(method, KINEMATICS, settings.fleet_size, name=settings.weights)
+    except WeightsError as error:
+        raise AgentError(str(error)) from None
     config = NavConfig(
         method=method,
         kinematics=KINEMATICS,
-        weights=default_weights(method, KINEMATICS, settings.fleet_size),
+        weights=weights,
         goal_tolerance=settings.goal_tolerance,
         dt=settings.period,
         table=settings.table,
@@ -193,6 +198,8 @@ class Agent:
                     self._health.missed += skipped
                     self._health.missed_total += skipped
                     deadline += skipped * period
+                elif deadline > now + period:  # the simulation restarted: its clock went back
+                    deadline = now + period
                 if time.monotonic() >= report_at:
                     self._report()
                     report_at += self.settings.health_period

@@ -42,6 +42,7 @@ class FleetClock:
         self._base_wall = 0.0
         self._speed = 1.0
         self._last = float("-inf")
+        self._epoch = 0  # bumped when the followed simulation restarts (its clock went back)
 
     @property
     def following(self) -> bool:
@@ -58,6 +59,7 @@ class FleetClock:
             if self._base_t is not None and clock.t < self._last - _RESTART_JUMP_S:
                 log.info("simulation clock went back %.1f s: following the restarted simulation", self._last - clock.t)
                 self._last = float("-inf")
+                self._epoch += 1
             self._base_t = clock.t
             self._base_wall = self._wall()
             self._speed = clock.speed
@@ -83,8 +85,15 @@ class FleetClock:
         return self.following
 
     def sleep_until(self, t: float, stop: threading.Event | None = None) -> bool:
-        """Sleep until fleet time `t`; False if `stop` was set first."""
+        """Sleep until fleet time `t`; False if `stop` was set first.
+
+        Also returns (True) as soon as the followed simulation restarts: `t` belonged to the old
+        timeline, and a loop must not sleep until the new one gets there.
+        """
+        epoch = self._epoch
         while True:
+            if self._epoch != epoch:
+                return True
             remaining = t - self.now()
             if remaining <= 0:
                 return True

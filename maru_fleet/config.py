@@ -171,6 +171,9 @@ class LabConfig(_Strict):
     projector: Path | None = Field(default=None, description="projector calibration; 100 px/unit if absent")
     method: Method = Field(default="auto", description="auto: wnum once trained weights exist, else vanilla")
     planner: Path | None = Field(default=None, description="trained planner weights (wnum)")
+    weights: str | None = Field(
+        default=None, description="named cost-weights configuration in weights.json; default: the setting's default"
+    )
     allow_untrained: bool = False
     prefix: str = "maru"
     router: str = Field(default=DEFAULT_ROUTER, description="Zenoh endpoint the launcher listens on")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ class NavigatorSetup:
 
     navigator: Any
     weights_source: str
+    weights_name: str | None  # the weights.json configuration; None for given weights and ORCA
     planner: str | None  # "trained" / "untrained" for wnum, None otherwise
     planner_source: str | None
 
@@ -39,11 +41,16 @@ def make_navigator(
     allow_untrained: bool = False,
     weights: Any | None = None,
     weights_source: str | None = None,
+    weights_name: str | None = None,
+    weights_path: Path | None = None,
 ) -> NavigatorSetup:
-    """The Navigator for a method with its shipped weights (or `weights`) and planner."""
+    """The Navigator for a method with its planner and cost weights.
+
+    The weights are `weights` when given, else the weights.json configuration `weights_name`
+    (the setting's default when None) from `weights_path` (the shipped file when None).
+    """
     from maru_fleet.navigation import navigator as nav
     from maru_fleet.navigation import presets
-    from maru_fleet.navigation.controller import CostWeights
     from maru_fleet.navigation.planner import PlannerUnavailable
 
     if method not in METHODS:
@@ -53,13 +60,20 @@ def make_navigator(
     overrides: dict[str, Any] = {"goal_tolerance": judge.goal_threshold, "dt": judge.dt}
     if kinematics == "diff-drive":
         overrides["table"] = nav.REAL_TABLE  # the published maru code keeps its MPC on the table
+    if method == "orca" and weights_name is not None:
+        raise EvaluationError("ORCA has no cost weights: drop --weights, or evaluate vanilla or tmpc")
     if weights is None:
-        entry = presets.weight_entry(method, kinematics, robots)
-        weights = CostWeights(**{k: entry[k] for k in CostWeights.model_fields})
-        weights_source = f"{entry['source']} (weights.json {method}/{kinematics}/N={entry['n_agents']})"
+        path = weights_path or presets.WEIGHTS_PATH
+        try:
+            entry = presets.weight_entry(method, kinematics, robots, path, weights_name)
+        except presets.WeightsError as exc:
+            raise EvaluationError(str(exc)) from None
+        weights, weights_name = entry.weights, entry.name
+        where = "weights.json" if path == presets.WEIGHTS_PATH else str(path)
+        weights_source = f"{entry.source} ({where} {entry.method}/{entry.kinematics}/N={entry.n_agents})"
     overrides["weights"] = weights
     if method == "orca":
-        weights_source = "none (ORCA via pyrvo has no cost weights)"
+        weights_source, weights_name = "none (ORCA via pyrvo has no cost weights)", None
     try:
         navigator = nav.make_navigator(
             method, kinematics, robots, allow_untrained=allow_untrained, **overrides
@@ -72,7 +86,7 @@ def make_navigator(
     if trained is not None:
         meta = getattr(navigator.planner, "metadata", {})
         source = str(meta.get("training") or "shipped planner") if trained else "random initialisation"
-    return NavigatorSetup(navigator, weights_source or "given", label, source)
+    return NavigatorSetup(navigator, weights_source or "given", weights_name, label, source)
 
 
 @dataclass
@@ -94,6 +108,7 @@ class EvalReport:
             "robots": self.instances.robots,
             "episodes": [e.model_dump() for e in self.episodes],
             "summary": self.summary.model_dump(),
+            "weights_name": self.setup.weights_name,
             "weights_source": self.setup.weights_source,
             "instances": self.instances.source,
             "judge": self.result.judge.model_dump(),
@@ -114,11 +129,14 @@ def evaluate(
     progress: Callable[[int], None] | None = None,
     weights: Any | None = None,
     weights_source: str | None = None,
+    weights_name: str | None = None,
+    weights_path: Path | None = None,
 ) -> EvalReport:
-    """Run every episode of `instances` with one method and judge them."""
+    """Run every episode of `instances` with one method and judge them (weights: make_navigator)."""
     judge = judge or JudgeSettings.for_kinematics(kinematics)
     setup = make_navigator(
-        method, kinematics, instances.robots, judge, allow_untrained, weights, weights_source
+        method, kinematics, instances.robots, judge, allow_untrained, weights, weights_source,
+        weights_name, weights_path,
     )
     sim = BatchSimulator(setup.navigator, kinematics, judge)
     result = sim.run(instances, seed=seed, progress=progress)

@@ -2,16 +2,18 @@
 
 Only generated instances are used (never the benchmark files), half Random and half Crossing,
 drawn from a seed disjoint from evaluation seeds. The best weights go into weights.json as a
-named entry whose source says how they were obtained.
+named configuration (`save`) whose source and tuning record say how they were obtained.
 """
 
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import date
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -19,9 +21,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from sim.evaluate import evaluate
 from sim.instances import Instances, generate
 
+if TYPE_CHECKING:
+    from maru_fleet.navigation.presets import WeightEntry
+
 log = logging.getLogger(__name__)
 
 TUNING_SEED_OFFSET = 10_000  # instance seeds for tuning never coincide with `maru eval` seeds
+SAMPLER = "Optuna TPE"  # recorded with each saved configuration
 
 
 class TuningSettings(BaseModel):
@@ -35,7 +41,7 @@ class TuningSettings(BaseModel):
     trials: int = Field(default=30, ge=1)
     episodes: int = Field(default=50, ge=2, description="half Random, half Crossing")
     seed: int = 0
-    goal_range: tuple[float, float] = (0.1, 10.0)
+    goal_range: tuple[float, float] = (0.1, 20.0)  # the published weights span 0.75-19.98
     obstacle_range: tuple[float, float] = (1.0, 60.0)
     winding: float = Field(default=100.0, description="T-MPC's winding weight, kept fixed")
 
@@ -49,6 +55,7 @@ class TuningSettings(BaseModel):
 @dataclass(frozen=True)
 class TuningResult:
     settings: TuningSettings
+    instances: str  # how the study's episodes were generated
     goal: float
     obstacle: float
     winding: float
@@ -114,6 +121,7 @@ def tune(
     best = study.best_trial
     return TuningResult(
         settings=settings,
+        instances=inst.source,
         goal=float(best.params["goal"]),
         obstacle=float(best.params["obstacle"]),
         winding=winding,
@@ -123,15 +131,55 @@ def tune(
     )
 
 
-def save(result: TuningResult, path: Path | None = None) -> None:
-    """Write the best weights into weights.json (or `path`) as the entry for this setting."""
+def check_name(name: str, path: Path) -> None:
+    """Refuse, before a study runs, a name that could not be saved into `path`.
+
+    "published" is reserved: it holds the authors' weights, which reproduce the paper.
+    """
+    from maru_fleet.navigation import presets
+
+    if not re.fullmatch(presets.NAME_PATTERN, name):
+        raise presets.WeightsError(
+            f"--save {name!r}: use lower-case letters, digits, '.', '_' or '-' (e.g. tuned-2026-12)"
+        )
+    if name == presets.PUBLISHED:
+        raise presets.WeightsError(
+            f"--save {name!r} would overwrite the authors' weights; pick another name (e.g. tuned-2026-12)"
+        )
+    presets.load_entries(path)
+
+
+def save(
+    result: TuningResult,
+    name: str,
+    path: Path | None = None,
+    make_default: bool = False,
+    today: date | None = None,
+) -> WeightEntry:
+    """Write the best weights into weights.json (or `path`) as the configuration `name`.
+
+    The setting's default is left alone unless `make_default`: whether tuned weights beat the
+    published ones is for a held-out evaluation to say, not for the study's own score.
+    """
     from maru_fleet.navigation import presets
     from maru_fleet.navigation.controller import CostWeights
 
+    path = path or presets.WEIGHTS_PATH
+    check_name(name, path)
     s = result.settings
+    day = (today or date.today()).isoformat()
     source = (
-        f"tuned: {s.describe()}; best score {result.score:.3f} "
-        f"(success {100 * result.success_rate:.0f}%, extra {result.mean_extra_time:.2f} s)"
+        f"tuned {day}: {s.describe()}; goal in {s.goal_range}, obstacle in {s.obstacle_range} "
+        f"(log); best score {result.score:.3f} (success {100 * result.success_rate:.0f}%, "
+        f"extra {result.mean_extra_time:.2f} s)"
+    )
+    record = presets.TuningRecord(
+        date=day, sampler=SAMPLER, trials=s.trials, episodes=s.episodes, instances=result.instances,
+        seed=s.seed, objective=result.score, success_rate=result.success_rate,
+        mean_extra_time=result.mean_extra_time,
     )
     weights = CostWeights(goal=result.goal, obstacle=result.obstacle, winding=result.winding)
-    presets.set_weights(s.method, s.kinematics, s.robots, weights, source, path=path or presets.WEIGHTS_PATH)
+    return presets.set_weights(
+        s.method, s.kinematics, s.robots, weights, name=name, source=source, tuning=record,
+        make_default=make_default, path=path,
+    )

@@ -50,6 +50,20 @@ def test_never_runs_backwards_but_follows_a_restart() -> None:
     assert clock.now() == pytest.approx(0.0)
 
 
+def test_a_restarted_simulation_wakes_sleepers_of_the_old_timeline() -> None:
+    """A driver restart sends the clock back; a loop sleeping towards an old-timeline tick must wake."""
+    clock = FleetClock()
+    clock.update(Clock(t=300.0, speed=1.0))
+    woke = threading.Event()
+    sleeper = threading.Thread(target=lambda: clock.sleep_until(300.5) and woke.set())
+    sleeper.start()
+    time.sleep(0.2)  # the sleeper is waiting on the old timeline
+    clock.update(Clock(t=2.0, speed=1.0))  # before 300.5 comes; the new run starts near 0
+    assert woke.wait(1.0), "still asleep: it would wait ~300 s for the new simulation to reach 300.5"
+    sleeper.join(1.0)
+    assert clock.now() < 10.0
+
+
 def test_sleep_until_respects_the_speed_factor() -> None:
     clock = FleetClock()
     clock.update(Clock(t=100.0, speed=20.0))

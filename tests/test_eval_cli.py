@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -103,3 +104,47 @@ def test_wnum_loads_the_shipped_planner_by_default(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "UNTRAINED" not in proc.stdout
     assert json.loads(out.read_text())["planner"] == "trained"
+
+
+@pytest.fixture()
+def tuned_weights(tmp_path: Path) -> Path:
+    """A copy of the shipped weights with one extra named configuration for vanilla N = 3."""
+    from maru_fleet.navigation import presets
+    from maru_fleet.navigation.controller import CostWeights
+
+    path = tmp_path / "weights.json"
+    shutil.copy(presets.WEIGHTS_PATH, path)
+    presets.set_weights("vanilla", "holonomic", 3, CostWeights(goal=0.2, obstacle=55.0), name="timid",
+                        source="tuned: test, very cautious", path=path)
+    return path
+
+
+def test_unknown_weights_name_lists_the_available_ones(tuned_weights: Path) -> None:
+    proc = _maru("--method", "vanilla", "--instances", "random:1", "--robots", "3",
+                 "--weights", "bold", "--weights-file", str(tuned_weights))
+    _one_line_error(proc, "no weights named 'bold' for vanilla/holonomic/N=3")
+    assert proc.stderr.rstrip().endswith("available: published (default), timid")
+
+
+def test_eval_runs_the_named_configuration_and_says_so(tmp_path: Path, tuned_weights: Path) -> None:
+    runs = {}
+    for name in ("published", "timid"):
+        out = tmp_path / f"{name}.json"
+        proc = _maru("--method", "vanilla", "--instances", "crossing:2", "--robots", "3",
+                     "--weights", name, "--weights-file", str(tuned_weights), "--json", str(out))
+        assert proc.returncode == 0, proc.stderr
+        assert f"weights '{name}': " in proc.stdout
+        runs[name] = json.loads(out.read_text())
+    assert runs["timid"]["weights_name"] == "timid"
+    assert runs["timid"]["weights_source"].startswith("tuned: test, very cautious")
+    assert runs["published"]["weights_source"].startswith("published")
+    # a tiny goal weight against a large obstacle weight makes a measurably different run
+    assert runs["timid"]["episodes"] != runs["published"]["episodes"]
+
+
+def test_default_configuration_is_named_in_the_output(tmp_path: Path) -> None:
+    out = tmp_path / "r.json"
+    proc = _maru("--method", "tmpc", "--instances", "random:1", "--robots", "3", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["weights_name"] == "published" and "weights 'published': published" in proc.stdout

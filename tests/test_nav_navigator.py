@@ -1,4 +1,4 @@
-"""The Navigator: plan schedule, goal stop, batch consistency, construction, presets."""
+"""The Navigator: plan schedule, goal stop, batch consistency, construction (presets: test_nav_presets)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from maru_fleet.navigation import navigator, presets
-from maru_fleet.navigation.controller import CostWeights
+from maru_fleet.navigation import navigator
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import PlannerUnavailable, load_planner, untrained_planner
 from maru_fleet.navigation.robots import HOLONOMIC
@@ -132,30 +131,6 @@ def test_step_before_reset_is_an_error() -> None:
 def test_orca_is_holonomic_only() -> None:
     with pytest.raises(ValueError, match="holonomic only"):
         make_navigator("orca", "diff-drive", 7)
-
-
-def test_presets_read_and_write(tmp_path: Path) -> None:
-    path = tmp_path / "weights.json"
-    path.write_text('{"format": 1, "entries": []}')
-    presets.set_weights("tmpc", "holonomic", 9, CostWeights(goal=0.75, obstacle=18.65, winding=100.0),
-                        "published", path)
-    presets.set_weights("tmpc", "holonomic", 3, CostWeights(goal=1.0, obstacle=2.0, winding=3.0),
-                        "tuned: test", path)
-    assert presets.default_weights("tmpc", "holonomic", 9, path).obstacle == 18.65
-    assert presets.weight_entry("tmpc", "holonomic", 4, path)["source"] == "tuned: test"  # nearest N
-    presets.set_weights("tmpc", "holonomic", 3, CostWeights(goal=5.0, obstacle=2.0), "tuned again", path)
-    assert presets.default_weights("tmpc", "holonomic", 3, path).goal == 5.0
-    assert len(presets._load(path)) == 2
-    with pytest.raises(ValueError, match="set_weights"):
-        presets.default_weights("wnum", "diff-drive", 7, path)
-
-
-def test_shipped_weights_cover_every_method_with_a_source() -> None:
-    for method in ("vanilla", "tmpc", "wnum", "orca"):
-        for kinematics, n in (("holonomic", 3), ("holonomic", 9), ("diff-drive", 7)):
-            entry = presets.weight_entry(method, kinematics, n)
-            assert entry["source"] and entry["goal"] > 0 and entry["obstacle"] > 0
-            assert (entry["winding"] > 0) == (method in ("tmpc", "wnum"))
 
 
 @pytest.mark.skipif(not SHARED.exists(), reason=f"shared reference data not found at {SHARED}")

@@ -391,3 +391,106 @@ def test_every_schema_in_a_recording_is_self_contained() -> None:
     assert json.loads(schema_bytes(SceneUpdate))["title"] == "foxglove.SceneUpdate"
     fleet = json.loads(schema_bytes(FleetSnapshot))
     assert "robot_id" in fleet["properties"]["robots"]["items"]["properties"]
+
+
+def test_long_recording_keeps_its_chunk_index_on_disk_and_the_file_seekable(tmp_path: Path) -> None:
+    """Issue 8: a chunk per flush (every 0.25 s) and per 32 KB; the index of each must not stay in memory."""
+    import tracemalloc
+    import zlib
+
+    from mcap.reader import make_reader
+    from mcap.records import DataEnd, Footer
+    from mcap.stream_reader import StreamReader
+
+    keys = Keys(PREFIX)
+    path = tmp_path / "long.mcap"
+    topics = [keys.status(rid) for rid in range(1, 8)] + [keys.wheels(rid) for rid in range(1, 8)]
+    chunks = 3000
+    with McapRecording(path, keys, scene=False, flush_interval_s=3600) as recording:
+        for key in topics:
+            recording.record(key, b'{"v": 1}', log_ns=0)
+        recording.flush()
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        for n in range(1, chunks + 1):
+            for key in topics:
+                recording.record(key, b'{"v": 1}', log_ns=n)
+            recording.flush()
+        per_chunk = (tracemalloc.get_traced_memory()[0] - before) / chunks
+        tracemalloc.stop()
+    assert per_chunk < 50, f"{per_chunk:.0f} B of Python memory per chunk (the mcap Writer kept ~1400)"
+    assert list(tmp_path.iterdir()) == [path], "the spooled index must not outlive the recording"
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count == len(summary.chunk_indexes) == chunks + 1
+        assert summary.statistics.message_count == len(topics) * (chunks + 1)
+        picked = list(reader.iter_messages(topics=[keys.wheels(3)], starting_at=1000, ending_before=1010))
+        assert [message.log_time for _, _, message in picked] == list(range(1000, 1010))
+    data = path.read_bytes()
+    records = list(StreamReader(str(path), validate_crcs=True).records)
+    footer, data_end = records[-1], next(r for r in records if isinstance(r, DataEnd))
+    assert isinstance(footer, Footer)
+    data_end_at = footer.summary_start - 13  # opcode, length and crc of the DataEnd record
+    assert data_end.data_section_crc == zlib.crc32(data[:data_end_at])
+    assert footer.summary_crc == zlib.crc32(data[footer.summary_start : len(data) - 8 - 4])
+
+
+OVERSIZED_PUBLISHER = r"""
+import json, sys, time, zenoh
+from maru_fleet.keys import Keys
+
+port, prefix = int(sys.argv[1]), sys.argv[2]
+keys = Keys(prefix)
+cfg = zenoh.Config()
+cfg.insert_json5("mode", '"peer"')
+cfg.insert_json5("scouting/multicast/enabled", "false")
+cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+with zenoh.open(cfg) as s:
+    while not any(reply.ok is not None for reply in s.liveliness().get(keys.alive("recorder", "*"), timeout=1.0)):
+        pass
+    block = zenoh.CongestionControl.BLOCK  # every payload arrives, however slow the link
+    for i in range(30):
+        s.put(keys.status(1), b"[" + b"0," * 600_000 + b"0]", congestion_control=block)
+        s.put(keys.status(2), json.dumps({"i": i}).encode(), congestion_control=block)
+    time.sleep(0.5)
+"""
+
+
+def test_recorder_counts_oversized_payloads_instead_of_recording_them(tmp_path: Path) -> None:
+    """Every receiver refuses a payload over the bus limit unread; the recorder does the same, counted."""
+    from maru_fleet.bus import BusConfig
+    from maru_fleet.recording.recorder import Recorder
+
+    port, out = _free_port(), tmp_path / "oversized.mcap"
+    publisher = _spawn(OVERSIZED_PUBLISHER, port, PREFIX)
+    bus = BusConfig(prefix=PREFIX, connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",))
+    try:
+        with Recorder(out, bus) as recorder:
+            _, pub_err = publisher.communicate(timeout=60)
+            assert publisher.returncode == 0, pub_err
+    finally:
+        _stop(publisher)
+    keys = Keys(PREFIX)
+    assert recorder.dropped == {(keys.status(1), "oversized"): 30}
+    topics = messages_by_topic(out)
+    assert keys.status(1) not in topics
+    assert len(topics[keys.status(2)]) == 30
+
+
+def test_recorder_backlog_drops_its_oldest_past_its_byte_budget() -> None:
+    from maru_fleet.bus.drops import DropCounter
+    from maru_fleet.recording.recorder import Backlog
+
+    drops = DropCounter()
+    backlog = Backlog(max_bytes=10_000, drops=drops)
+    for i in range(10):
+        backlog.push(f"k/{i}", bytes(3000))
+    backlog.push("alive/x", True)
+    backlog.close()
+    kept = []
+    while (item := backlog.pop()) is not None:
+        kept.append(item[0])
+    assert kept == ["k/7", "k/8", "k/9", "alive/x"]
+    assert drops.snapshot() == {(f"k/{i}", "overflow"): 1 for i in range(7)}

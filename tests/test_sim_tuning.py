@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import shutil
+from datetime import date
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from maru_fleet.navigation import presets
-from sim.tuning import TuningSettings, save, tune, tuning_instances
+from sim.tuning import TuningSettings, check_name, save, tune, tuning_instances
 
 
 def test_tuning_instances_are_generated_and_seeded() -> None:
@@ -29,10 +31,28 @@ def test_tune_is_seeded_and_saves_a_named_entry(tmp_path: Path) -> None:
     assert s.goal_range[0] <= first.goal <= s.goal_range[1] and first.winding == 100.0
     path = tmp_path / "weights.json"
     shutil.copy(presets.WEIGHTS_PATH, path)
-    save(first, path)
-    entry = presets.weight_entry("tmpc", "holonomic", 3, path)
-    assert entry["source"].startswith("tuned: tmpc holonomic N=3")
-    assert (entry["goal"], entry["obstacle"]) == (first.goal, first.obstacle)
+    saved = save(first, "tuned-test", path, today=date(2026, 12, 14))
+    entry = presets.weight_entry("tmpc", "holonomic", 3, path, "tuned-test")
+    assert entry == saved and not entry.default
+    assert entry.source.startswith("tuned 2026-12-14: tmpc holonomic N=3")
+    assert (entry.goal, entry.obstacle, entry.winding) == (first.goal, first.obstacle, 100.0)
+    record = entry.tuning
+    assert record is not None
+    assert (record.date, record.trials, record.episodes, record.seed) == ("2026-12-14", 2, 2, 1)
+    assert record.instances == tuning_instances(s).source and record.objective == first.score
+    assert presets.weight_entry("tmpc", "holonomic", 3, path).name == "published"  # default unchanged
     before = json.loads(presets.WEIGHTS_PATH.read_text())["entries"]
-    had = any((e["method"], e["kinematics"], e["n_agents"]) == ("tmpc", "holonomic", 3) for e in before)
-    assert len(json.loads(path.read_text())["entries"]) == len(before) + (0 if had else 1)
+    assert len(json.loads(path.read_text())["entries"]) == len(before) + 1
+    save(first, "tuned-test", path, make_default=True)
+    assert presets.weight_entry("tmpc", "holonomic", 3, path).name == "tuned-test"
+    assert len(json.loads(path.read_text())["entries"]) == len(before) + 1  # replaced, not added
+
+
+@pytest.mark.parametrize("name, fragment", [("published", "authors' weights"), ("Tuned 1", "lower-case")])
+def test_names_that_cannot_be_saved_are_refused_before_a_study(tmp_path: Path, name: str, fragment: str) -> None:
+    path = tmp_path / "weights.json"
+    shutil.copy(presets.WEIGHTS_PATH, path)
+    with pytest.raises(presets.WeightsError, match=fragment):
+        check_name(name, path)
+    with pytest.raises(presets.WeightsError, match="not found"):
+        check_name("fine", tmp_path / "missing.json")

@@ -134,6 +134,25 @@ def test_shipped_planner_loads_for_its_setting_only(tmp_path):
         load_planner("holonomic", 5, directory=tmp_path / "planners")
 
 
+def test_best_evaluated_planner_is_kept_and_survives_resume(tmp_path):
+    trainer = Trainer(tiny(iterations=2, eval_every=1), tmp_path / "run")
+    trainer.run()
+    evals = [r for r in trainer.rows if "eval_crossing_success" in r]
+    assert len(evals) == 2  # Random and Crossing both evaluated at every evaluation
+    scores = [((r["eval_success"] + r["eval_crossing_success"]) / 2, -(r["eval_extra_time"] + r["eval_crossing_extra_time"]) / 2)
+              for r in evals]
+    expected = 1 + max(range(2), key=lambda i: (scores[i], -i))  # the first of equal bests
+    assert trainer.best is not None and trainer.best["iteration"] == expected
+    best = Planner.load(trainer.best_planner_path())
+    assert best.metadata["training"]["iterations_done"] == expected
+    resumed = Trainer(tiny(iterations=2, eval_every=1), tmp_path / "run", resume=True)
+    assert resumed.best == trainer.best and resumed.best_planner_path() is not None
+    shipped = ship_planner(resumed.best_planner_path(), tmp_path / "run", directory=tmp_path / "planners")
+    import json
+    record = json.loads(shipped.with_suffix(".json").read_text())
+    assert record["eval"]["iteration"] == expected
+
+
 def test_train_command_runs_and_reports_errors_in_one_line(tmp_path):
     app = typer.Typer()
     train_cmd.register(app)
@@ -208,3 +227,40 @@ def test_domain_randomised_training_runs(tmp_path):
 def test_ppo_settings_validate():
     with pytest.raises(ValueError):
         PPOConfig(clip=0.0)
+
+
+def test_convention_engages_close_neighbours_ahead_only():
+    from maru_fleet.navigation.planner import PAD_DISTANCE
+    from sim.train.prior import ConventionPrior, convention_actions
+
+    prior = ConventionPrior(target=0.3, engage_gap=0.8, behind=0.1)
+    obs = np.zeros((1, 5 + 7 * 4), np.float32)
+    nb = obs[0, 5:].reshape(4, 7)
+    nb[0, [0, 5]] = (0.5, 0.3)   # close, ahead: engaged
+    nb[1, [0, 5]] = (-0.5, 0.3)  # close, behind: not engaged
+    nb[2, [0, 5]] = (2.0, 1.5)   # ahead but far: not engaged
+    nb[3, 5] = PAD_DISTANCE      # padding
+    actions = convention_actions(obs, prior)
+    np.testing.assert_allclose(actions[0, :4], 0.3)
+    np.testing.assert_array_equal(actions[0, 4:], [1.0, -1.0, -1.0, -1.0])
+
+
+def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
+    from sim.train.prior import ConventionPrior, convention_actions, convention_observations
+
+    prior = ConventionPrior(episodes=4, steps=300)
+    trainer = Trainer(tiny(iterations=1, prior=prior), tmp_path / "run")
+    trainer.run()
+    first, second = trainer.rows[0], trainer.rows[1]
+    assert first["iteration"] == 0 and first["agent_episodes"] == 0 and "eval_crossing_success" in first
+    assert second["iteration"] == 1 and "train_success" in second
+    judge = JudgeSettings.for_kinematics("holonomic")
+    obs = convention_observations(prior, "holonomic", 3, judge, 0.15, seed=123)  # unseen episodes
+    fitted = Trainer(tiny(iterations=1, prior=prior), tmp_path / "fit")
+    fitted.out.mkdir()
+    fitted.start_from_prior()
+    targets, alphas = fitted.planner().plan(obs)
+    want = convention_actions(obs, prior)
+    assert fitted.planner().trained
+    assert np.abs(targets - prior.target).max() < 0.15
+    assert ((alphas > 0.5) == (want[:, 2:] > 0)).mean() > 0.95

@@ -7,30 +7,38 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
+from deploy.stack_options import (
+    ConfigOption,
+    ConnectOption,
+    ListenOption,
+    PrefixOption,
+    fail,
+    fleet_bus,
+    following_clock,
+    load_config_or_exit,
+)
 
 
 def register(app: typer.Typer) -> None:
     @app.command("agent")
     def agent(
         robot: int = typer.Option(..., "--robot", help="robot id (1-16) this agent drives"),
-        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take settings from"),
+        config: ConfigOption = None,
         method: Optional[str] = typer.Option(None, help="auto (wnum if trained weights exist, else vanilla), vanilla, tmpc, wnum, orca"),
         fleet_size: Optional[int] = typer.Option(None, help="robots in the fleet (picks weights and planner); default: from --config, else 7"),
         wheels: Optional[Path] = typer.Option(None, help="wheel calibration file of this robot (default: the published fit)"),
         planner: Optional[Path] = typer.Option(None, help="trained planner weights (.npz) for wnum"),
         allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
+        weights: Optional[str] = typer.Option(None, help="named cost-weights configuration (default: from --config, else the setting's default)"),
         period: Optional[float] = typer.Option(None, help="control period in fleet seconds (default 0.1)"),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Drive one robot: fleet snapshot and own goal in, wheel bytes and plan out, every period."""
         import logging
 
         from maru_fleet.agent import Agent, AgentError, AgentSettings, build_core
-        from maru_fleet.bus import Bus, BusError
-        from maru_fleet.clock import FleetClock
 
         lab = load_config_or_exit(config)
         if lab is not None and robot not in lab.robot_ids:
@@ -46,6 +54,7 @@ def register(app: typer.Typer) -> None:
             table=lab.table.as_tuple() if lab else (-4.0, 3.6, -2.6, 2.6),
             wheels=wheels or (entry.wheels if entry else None),
             planner=planner or (lab.planner if lab else None),
+            weights=weights or (lab.weights if lab else None),
             allow_untrained=allow_untrained or (lab.allow_untrained if lab else False),
         )
         if settings.method not in ("auto", "vanilla", "tmpc", "wnum", "orca"):
@@ -56,13 +65,6 @@ def register(app: typer.Typer) -> None:
             core = build_core(settings)
         except AgentError as error:
             raise fail(str(error)) from None
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
-        try:
-            with Bus(cfg) as bus:
-                clock = FleetClock()
-                clock.follow(bus)
-                Agent(bus, core, clock, settings).run(stop)
-        except BusError as error:
-            raise fail(str(error)) from None
+        with fleet_bus(lab, prefix, connect, listen) as (bus, stop):
+            Agent(bus, core, following_clock(bus), settings).run(stop)
         logging.getLogger(__name__).debug("agent %d exited", robot)

@@ -8,7 +8,16 @@ from typing import TYPE_CHECKING, Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, bus_config, fail, lab_bus_config, load_config_or_exit, stop_on_signals
+from deploy.stack_options import (
+    ConnectOption,
+    ListenOption,
+    PrefixOption,
+    bus_config,
+    fail,
+    fleet_bus,
+    following_clock,
+    load_config_or_exit,
+)
 
 if TYPE_CHECKING:
     import numpy as np
@@ -151,8 +160,8 @@ def register(app: typer.Typer) -> None:
         table: Optional[Path] = typer.Option(None, help="with --from-camera: table calibration (required)"),
         markers: Optional[str] = typer.Option(None, help="with --from-camera: marker id -> robot id, e.g. 7=1,8=2"),
         prefix: str = typer.Option("maru", help="with --from-camera: key prefix of the fleet"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
         out: Path = typer.Option(Path("projector.json"), help="calibration file to write"),
     ) -> None:
         """Projector-pixel-to-table affine from robots at known points (or seen by the camera); reports residuals."""
@@ -197,9 +206,9 @@ def _register_wheels(calibrate: typer.Typer) -> None:
         robot: int = typer.Option(..., "--robot", help="robot to calibrate; its agent must not be running"),
         config: Optional[Path] = typer.Option(None, "--config", help="lab configuration: bus, projector, the robot's wheels file"),
         out: Optional[Path] = typer.Option(None, help="file to write (default: the one the configuration names)"),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Drive the robot through a short routine (about a minute, near where it stands), fit its wheels, save.
 
@@ -209,8 +218,6 @@ def _register_wheels(calibrate: typer.Typer) -> None:
         from calibration.projector import ProjectorCalibration
         from calibration.wheels import DEFAULT_WHEELS, WheelModel
         from deploy.wheel_calibration import calibrate_wheels
-        from maru_fleet.bus import Bus, BusError
-        from maru_fleet.clock import FleetClock
 
         lab = load_config_or_exit(config)
         if lab is not None and robot not in lab.robot_ids:
@@ -221,15 +228,12 @@ def _register_wheels(calibrate: typer.Typer) -> None:
             current = WheelModel.load(path) if path.is_file() else DEFAULT_WHEELS
         except ValueError as error:
             raise fail(str(error)) from None
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
         try:
-            with Bus(cfg) as bus:
-                clock = FleetClock()
-                clock.follow(bus)
+            with fleet_bus(lab, prefix, connect, listen) as (bus, stop):
+                clock = following_clock(bus)
                 clock.wait_following(1.0)
                 result = calibrate_wheels(bus, robot, clock, projector, current, stop)
-        except (BusError, ValueError) as error:
+        except ValueError as error:
             raise fail(str(error)) from None
         if stop.is_set():
             raise fail("interrupted: nothing saved")

@@ -7,7 +7,15 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
+from deploy.stack_options import (
+    ConnectOption,
+    ListenOption,
+    PrefixOption,
+    fail,
+    fleet_bus,
+    following_clock,
+    load_config_or_exit,
+)
 
 
 def parse_marker_map(text: str | None) -> dict[int, int] | None:
@@ -40,18 +48,16 @@ def register(app: typer.Typer) -> None:
         config: Optional[Path] = typer.Option(
             None, "--config", help="lab configuration: bus settings, and the camera named --name (source, calibration, markers)"
         ),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Detect the robots' ArUco markers in camera frames and publish them as camera detections."""
         from calibration.camera import CameraIntrinsics
         from calibration.files import load_or_warn
         from calibration.table import TableHomography
-        from maru_fleet.bus import Bus, BusError
         from maru_fleet.camera.detector import make_detector
         from maru_fleet.camera.tracker import CameraTracker, TableView, file_fps, open_capture
-        from maru_fleet.clock import FleetClock
         from maru_fleet.config import SIM_CAMERA_SOURCE
 
         lab = load_config_or_exit(config)
@@ -84,19 +90,13 @@ def register(app: typer.Typer) -> None:
             pace = fps or (entry.fps if entry else 8.0)
         else:
             pace = (fps or file_fps(capture)) if is_file else None
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
         try:
-            with Bus(cfg) as bus:
-                clock = FleetClock()
-                clock.follow(bus)
+            with fleet_bus(lab, prefix, connect, listen) as (bus, stop):
                 if simulated:
                     from sim.camera_feed import SimCameraFeed
 
                     capture = SimCameraFeed(bus, marker_map, seed=lab.sim.seed if lab else 0)
-                CameraTracker(bus, capture, name, detector, clock, pace, loop, view).run(stop, max_frames)
-        except BusError as error:
-            raise fail(str(error)) from None
+                CameraTracker(bus, capture, name, detector, following_clock(bus), pace, loop, view).run(stop, max_frames)
         finally:
             if capture is not None:
                 capture.release()

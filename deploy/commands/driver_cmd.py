@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
+from deploy.stack_options import ConnectOption, ListenOption, PrefixOption, fail, fleet_bus, load_config_or_exit
 
 
 def _parse_ids(text: str | None) -> tuple[int, ...]:
@@ -80,12 +80,11 @@ def register(app: typer.Typer) -> None:
         occlude: Optional[str] = typer.Option(
             None, help="black out the pattern: robot ids (2,5 or 1-2) or a region XMIN:XMAX,YMIN:YMAX (default: the config's)"
         ),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Simulated maru robots publishing exactly what the serial driver publishes."""
-        from maru_fleet.bus import Bus, BusError
         from sim.imperfections import ImperfectionConfig, ideal as ideal_imperfections
         from sim.sim_driver import SimDriver, SimDriverConfig
 
@@ -103,17 +102,12 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as error:
             raise fail(_first_error(error)) from None
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
-        try:
-            with Bus(cfg) as bus:
-                if cradle is None:
-                    with SimDriver(sim_config, bus):
-                        stop.wait()
-                    return
+        with fleet_bus(lab, prefix, connect, listen) as (bus, stop):
+            if cradle is None:
+                with SimDriver(sim_config, bus):
+                    stop.wait()
+            else:
                 _run_with_fake_cradle(sim_config, bus, cradle, stop)
-        except BusError as error:
-            raise fail(str(error)) from None
 
     @sub.command("serial")
     def serial_driver(
@@ -122,12 +116,11 @@ def register(app: typer.Typer) -> None:
         config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take ports and robots from"),
         max_byte: Optional[int] = typer.Option(None, help="clamp |wheel byte| to this (default 100)"),
         watchdog_ms: Optional[float] = typer.Option(None, help="stop a robot whose commands stop this long (default 300)"),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Real robots: cradle ports at 1 Mbaud, status out, wheel commands in, stops on exit."""
-        from maru_fleet.bus import Bus, BusError
         from maru_fleet.drivers.serial_driver import SerialDriver, SerialDriverConfig
 
         lab = load_config_or_exit(config)
@@ -139,13 +132,8 @@ def register(app: typer.Typer) -> None:
             driver_config = SerialDriverConfig(ports=ports, robots=ids, limits=_limits(max_byte, watchdog_ms))
         except ValueError as error:
             raise fail(_first_error(error)) from None
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
-        try:
-            with Bus(cfg) as bus, SerialDriver(driver_config, bus):
-                stop.wait()
-        except BusError as error:
-            raise fail(str(error)) from None
+        with fleet_bus(lab, prefix, connect, listen) as (bus, stop), SerialDriver(driver_config, bus):
+            stop.wait()
 
 
 def _run_with_fake_cradle(sim_config, bus, link: Path, stop) -> None:

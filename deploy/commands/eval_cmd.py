@@ -34,6 +34,12 @@ def register(app: typer.Typer) -> None:
         physical_collision: bool = typer.Option(
             False, help="diff-drive: judge collisions at the physical 0.30, not the coded 0.40"
         ),
+        weights: Optional[str] = typer.Option(
+            None, help="named cost-weights configuration (e.g. published); default: the setting's default"
+        ),
+        weights_file: Optional[Path] = typer.Option(
+            None, help="weights file to read configurations from (default: the shipped weights.json)"
+        ),
     ) -> None:
         """Evaluate a method on instance files or generated instances; print a summary table."""
         from rich.console import Console
@@ -65,7 +71,8 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task(f"{method} {kinematics} N={inst.robots}", total=inst.episodes)
                 report = evaluate(
                     method, kinematics, inst, seed=seed, judge=judge, allow_untrained=allow_untrained,
-                    progress=lambda k: bar.advance(task, k),
+                    progress=lambda k: bar.advance(task, k), weights_name=weights,
+                    weights_path=weights_file,
                 )
         except EvaluationError as exc:
             _fail(str(exc))
@@ -85,7 +92,9 @@ def register(app: typer.Typer) -> None:
         )
         console = Console()
         console.print(table)
-        console.print(f"weights: {report.setup.weights_source}")
+        named = report.setup.weights_name
+        weights_label = f"weights {named!r}" if named else "weights"
+        console.print(f"{weights_label}: {report.setup.weights_source}", soft_wrap=True, markup=False)
         if report.setup.planner is not None:
             shown = "UNTRAINED" if report.setup.planner == "untrained" else report.setup.planner
             console.print(f"planner: {shown} ({report.setup.planner_source})")

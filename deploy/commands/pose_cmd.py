@@ -7,26 +7,33 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import CONNECT_HELP, LISTEN_HELP, fail, lab_bus_config, load_config_or_exit, stop_on_signals
+from deploy.stack_options import (
+    ConfigOption,
+    ConnectOption,
+    ListenOption,
+    PrefixOption,
+    fail,
+    fleet_bus,
+    following_clock,
+    load_config_or_exit,
+)
 
 
 def register(app: typer.Typer) -> None:
     @app.command("pose")
     def pose(
-        config: Optional[Path] = typer.Option(None, "--config", help="lab configuration to take settings from"),
+        config: ConfigOption = None,
         projector: Optional[Path] = typer.Option(None, help="projector calibration file (default: 100 px per unit)"),
         rate: Optional[float] = typer.Option(None, help="snapshots per fleet second (default 20)"),
         lost_after: Optional[float] = typer.Option(None, help="a robot unseen this long is flagged lost (s)"),
         radius: Optional[float] = typer.Option(None, help="planning radius reported for every robot"),
-        prefix: Optional[str] = typer.Option(None, help="key prefix of the fleet (default maru)"),
-        connect: Optional[list[str]] = typer.Option(None, "--connect", help=CONNECT_HELP),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help=LISTEN_HELP),
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
     ) -> None:
         """Publish the fleet's observable states: calibrated poses, measured velocities, flags."""
         from calibration.projector import ProjectorCalibration
         from calibration.wheels import WheelModel
-        from maru_fleet.bus import Bus, BusError
-        from maru_fleet.clock import FleetClock
         from maru_fleet.pose.cameras import camera_views
         from maru_fleet.pose.estimator import PoseEstimator, PoseSettings
         from maru_fleet.pose.server import PoseServer
@@ -47,12 +54,6 @@ def register(app: typer.Typer) -> None:
             lost_after=lost_after or (lab.rates.lost_after if lab else 1.0),
         )
         hz = rate or (lab.rates.pose_hz if lab else 20.0)
-        cfg = lab_bus_config(lab, prefix, connect, listen)
-        stop = stop_on_signals()
-        try:
-            with Bus(cfg) as bus:
-                clock = FleetClock()
-                clock.follow(bus)
-                PoseServer(bus, PoseEstimator(calibration, settings), clock, hz, wheels, cameras=cameras).run(stop)
-        except BusError as error:
-            raise fail(str(error)) from None
+        with fleet_bus(lab, prefix, connect, listen) as (bus, stop):
+            estimator = PoseEstimator(calibration, settings)
+            PoseServer(bus, estimator, following_clock(bus), hz, wheels, cameras=cameras).run(stop)

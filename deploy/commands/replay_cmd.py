@@ -45,6 +45,7 @@ def register(app: typer.Typer) -> None:
                 table=lab.table.as_tuple() if lab else (-4.0, 3.6, -2.6, 2.6),
                 wheels=entry.wheels if entry else None,
                 planner=lab.planner if lab else None,
+                weights=lab.weights if lab else None,
                 allow_untrained="UNTRAINED" in recorded or bool(lab and lab.allow_untrained),
             )
             try:

@@ -23,12 +23,19 @@ def train(
     domain_randomisation: bool = typer.Option(
         False, "--domain-randomisation", help="randomise noise, quantisation, latency, wheels, dropouts"
     ),
+    convention_prior: bool = typer.Option(
+        False, "--convention-prior",
+        help="first fit the actor to the passing convention (close neighbours ahead passed counter-clockwise), then PPO",
+    ),
+    log_std_init: float = typer.Option(-0.5, help="initial log standard deviation of the policy (before the tanh)"),
     eval_every: int = typer.Option(5, help="iterations between held-out evaluations"),
     eval_episodes: int = typer.Option(50, help="held-out Random episodes per evaluation"),
     lr: float = typer.Option(2e-4, help="Adam learning rate"),
     entropy: float = typer.Option(3e-3, help="entropy bonus coefficient"),
     minibatch: int = typer.Option(4096, help="PPO minibatch size (decisions)"),
-    ship: bool = typer.Option(False, "--ship", help="copy the finished planner into the package (loaded by default)"),
+    ship: bool = typer.Option(
+        False, "--ship", help="copy the best evaluated planner (best.npz) into the package (loaded by default)"
+    ),
 ) -> None:
     """Train a Planner (PPO, centralised critic, Random instances); writes log.csv, curve.png, checkpoints."""
     import torch
@@ -36,11 +43,12 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from sim.train.ppo import PPOConfig
+    from sim.train.prior import ConventionPrior
     from sim.train.shipping import ship_planner
     from sim.train.trainer import Trainer, TrainError, TrainSettings
 
     torch.set_num_threads(1)
-    suffix = "-dr" if domain_randomisation else ""
+    suffix = ("-dr" if domain_randomisation else "") + ("-prior" if convention_prior else "")
     out = out or Path("runs") / f"train-{kinematics}-n{robots}-s{seed}{suffix}"
     try:
         if resume and (out / "settings.json").exists():
@@ -56,6 +64,8 @@ def train(
                 eval_every=eval_every,
                 eval_episodes=eval_episodes,
                 domain_randomisation=domain_randomisation,
+                prior=ConventionPrior() if convention_prior else None,
+                log_std_init=log_std_init,
                 ppo=PPOConfig(lr=lr, entropy_coef=entropy, minibatch=minibatch),
             )
     except ValidationError as exc:
@@ -75,15 +85,19 @@ def train(
         task = bar.add_task("train", total=settings.iterations, completed=trainer.iteration, status="")
 
         def on_iteration(row: dict[str, float]) -> None:
-            status = f"train {100 * row['train_success']:.0f}%"
+            status = f"train {100 * row['train_success']:.0f}%" if "train_success" in row else "fitted to the convention"
             if "eval_success" in row:
-                status += f" | eval {100 * row['eval_success']:.0f}% {row['eval_extra_time']:.2f}s"
+                status += f" | eval random {100 * row['eval_success']:.0f}% {row['eval_extra_time']:.2f}s"
+                status += f", crossing {100 * row['eval_crossing_success']:.0f}% {row['eval_crossing_extra_time']:.2f}s"
             bar.update(task, completed=int(row["iteration"]), status=status)
 
         path = trainer.run(on_iteration)
     typer.echo(f"planner: {path}  (log {out / 'log.csv'}, curve {out / 'curve.png'}, {trainer.wall_s:.0f} s)")
     if ship:
-        shipped = ship_planner(path, out)
+        best = trainer.best_planner_path()
+        if best is not None and trainer.best is not None:
+            typer.echo(f"best: iteration {trainer.best['iteration']}, held-out score {trainer.best['score']:.3f}")
+        shipped = ship_planner(best or path, out)
         typer.echo(f"shipped: {shipped}")
 
 

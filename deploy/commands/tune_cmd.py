@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import NoReturn
+from pathlib import Path
+from typing import NoReturn, Optional
 
 import typer
 
@@ -21,16 +22,33 @@ def register(app: typer.Typer) -> None:
         trials: int = typer.Option(30, help="Optuna trials"),
         episodes: int = typer.Option(50, help="generated episodes per trial (half Random, half Crossing)"),
         seed: int = typer.Option(0, help="sampler and instance seed"),
-        write: bool = typer.Option(True, help="write the best weights into weights.json"),
+        save_as: Optional[str] = typer.Option(
+            None, "--save", help="write the best trial into the weights file as the configuration NAME"
+        ),
+        make_default: bool = typer.Option(
+            False, "--default", help="with --save: make NAME the setting's default (else the default stays)"
+        ),
+        weights_file: Optional[Path] = typer.Option(
+            None, help="weights file --save writes into (default: the shipped weights.json)"
+        ),
     ) -> None:
         """Tune Vanilla MPC or T-MPC weights for one setting; never uses the benchmark files."""
         from pydantic import ValidationError
         from rich.console import Console
 
-        from sim.tuning import TuningSettings, save, tune
+        from maru_fleet.navigation.presets import WEIGHTS_PATH, WeightsError
+        from sim.tuning import TuningSettings, check_name, save, tune
 
         if method not in ("vanilla", "tmpc"):
             _fail(f"cannot tune {method!r}: use vanilla or tmpc (wnum uses vanilla's weights)")
+        if make_default and save_as is None:
+            _fail("--default needs --save NAME")
+        path = weights_file or WEIGHTS_PATH
+        if save_as is not None:
+            try:
+                check_name(save_as, path)
+            except WeightsError as exc:
+                _fail(str(exc))
         try:
             settings = TuningSettings(
                 method=method, kinematics=kinematics, robots=robots, trials=trials,
@@ -53,6 +71,12 @@ def register(app: typer.Typer) -> None:
             f"{result.obstacle:.3f}, success {100 * result.success_rate:.0f}%, extra time "
             f"{result.mean_extra_time:.2f} s"
         )
-        if write:
-            save(result)
-            typer.echo("written to maru_fleet/navigation/weights.json")
+        if save_as is None:
+            typer.echo("not saved: rerun with --save NAME to keep these weights as a named configuration")
+            return
+        try:
+            entry = save(result, save_as, path, make_default=make_default)
+        except WeightsError as exc:
+            _fail(str(exc))
+        role = "the default" if entry.default else "not the default"
+        typer.echo(f"saved as {entry.describe()} in {path} ({role}; pick it with --weights {save_as})")

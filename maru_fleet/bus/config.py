@@ -82,6 +82,13 @@ class BusConfig(BaseModel):
     queue_size: int = Field(
         default=256, gt=0, description="samples buffered per subscription before the oldest drop"
     )
+    shared_memory: bool = Field(
+        default=False,
+        description="Zenoh's shared-memory transport; off: fleet messages stay under its 3 KB "
+        "threshold, and a receiver keeps the 16 MiB pool of every sender that ever sent it a "
+        "larger payload mapped (and counted in its RSS, about 17 MB) after that sender is gone, "
+        "so each restarted or stranger sender of large payloads grew every long-lived process",
+    )
 
     @field_validator("prefix")
     @classmethod
@@ -140,6 +147,7 @@ class BusConfig(BaseModel):
         config.insert_json5("listen/endpoints", json.dumps(list(self.effective_listen())))
         config.insert_json5("connect/endpoints", json.dumps(list(self.effective_connect())))
         config.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        config.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
         retry = {
             "period_init_ms": min(200, self.reconnect_max_ms),
             "period_max_ms": self.reconnect_max_ms,

@@ -77,6 +77,7 @@ class Controller:
         self.table = table
         self.predictor = predictor or ConstantVelocityPredictor()
         self.candidates = model.candidates()
+        self._rollout = model.prepare(self.candidates, horizon, dt)
         self._goal_w = weights.goal * goal_norm(horizon * dt)
         self._obs_w = weights.obstacle * OBSTACLE_NORM
         self._wind_w = weights.winding * WINDING_NORM
@@ -90,42 +91,45 @@ class Controller:
         alphas: np.ndarray | None = None,
     ) -> Evaluation:
         """All cost terms (B, C) and the chosen controls; targets/alphas are (B, M) per nb slot."""
-        traj = self.model.rollout_complex(ego, self.candidates, self.horizon, self.dt)
+        traj = self._rollout.positions(ego)
         predicted = self.predictor.predict(nb, self.horizon, self.dt)  # (B, M, H, 2)
-        nb_traj = costs.as_complex(predicted).transpose(0, 2, 1)  # (B, H, M)
+        # (B, H, M): a view when the predictor works step-major, as the constant-velocity one does
+        nb_traj = costs.as_complex(predicted.transpose(0, 2, 1, 3))
         ego_pos = costs.as_complex(ego.pos)
 
         goal = costs.goal_cost(traj, costs.as_complex(ego.goal), ego_pos, self._freeze_goal)
-        goal = self._goal_w * costs.shift_to_best(goal)
-        winds = self.mode != "vanilla" and self._wind_w > 0.0 and bool(nb.valid.any())
+        goal = _shifted(goal, self._goal_w)
+        nb_weights = costs.neighbour_weights(nb.valid)
+        winds = self.mode != "vanilla" and self._wind_w > 0.0 and np.count_nonzero(nb.valid) > 0
         density, w = costs.interactions(
             traj,
             nb_traj,
             costs.neighbour_frames(costs.as_complex(nb.vel)),
-            costs.neighbour_weights(nb.valid),
+            nb_weights,
             (ego_pos, costs.as_complex(nb.pos)) if winds else None,
         )
         if self.table is not None and self.weights.boundary > 0.0:
             density += self.weights.boundary * costs.boundary_density(traj, self.table)
         density *= density
-        obstacle = self._obs_w * costs.shift_to_best(density)
+        obstacle = _shifted(density, self._obs_w)
 
+        total = goal + obstacle
         if w is None:
             winding = np.zeros_like(goal)
         else:
             if self.mode == "tmpc":
-                raw = costs.tmpc_winding_cost(w, nb.valid)
+                # the T-MPC term is minus the mean square: shifted to its best, max - value
+                square = costs.mean_square_windings(w, nb_weights)
+                winding = np.subtract(np.maximum.reduce(square, axis=-1, keepdims=True), square, out=square)
+                winding *= self._wind_w
             else:
                 if targets is None or alphas is None:
                     raise ValueError("wnum mode needs targets and alphas from a planner")
-                raw = costs.winding_cost(w, targets, alphas, nb.valid)
-            winding = self._wind_w * costs.shift_to_best(raw)
-
-        total = goal + obstacle
-        total += winding
+                raw = costs.winding_cost(w, targets, alphas, nb.valid, nb_weights)
+                winding = _shifted(raw, self._wind_w)
+            total += winding
         best = total.argmin(axis=-1)
-        controls = self.model.controls(ego, self.candidates)[np.arange(ego.size), best]
-        return Evaluation(total, goal, obstacle, winding, best, np.array(controls))
+        return Evaluation(total, goal, obstacle, winding, best, self._rollout.chosen(ego, best))
 
     def solve(
         self,
@@ -136,3 +140,10 @@ class Controller:
     ) -> np.ndarray:
         """Best control (B, 2) per ego: world-frame (ux, uy) holonomic, (v, psi) diff-drive."""
         return self.evaluate(ego, nb, targets, alphas).controls
+
+
+def _shifted(cost: np.ndarray, weight: float) -> np.ndarray:
+    """``weight * shift_to_best(cost)``, in place: ``cost`` is a fresh array of the solve."""
+    cost -= np.minimum.reduce(cost, axis=-1, keepdims=True)
+    cost *= weight
+    return cost

@@ -14,28 +14,18 @@ folded into the neighbour frames (see ``interactions``).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-SIGMA_AHEAD = 0.5
-SIGMA_BEHIND = 0.3
-SIGMA_SIDE = 0.35
+from maru_fleet.navigation import interaction_kernel as kernel
+from maru_fleet.navigation.scratch import SMALL_BATCH, cached
+from maru_fleet.navigation.interaction_kernel import SIGMA_AHEAD, SIGMA_BEHIND, SIGMA_SIDE  # noqa: F401
+
 GOAL_SCALE = 4.0  # the published code's factor on the summed goal distance
 WALL_DIVISOR = 4.0  # see boundary_density
 _MAX_WALL_EXPONENT = 50.0  # keeps the wall term finite far outside the table
-# Offsets are scaled by 1 / (sqrt(2) sigma_side) in the neighbour frame; the along-track part is
-# then rescaled by sigma_side / sigma_along, chosen by its sign (see interactions).
-_SIDE_SCALE = np.sqrt(0.5) / SIGMA_SIDE
-_AHEAD_RATIO = np.float32(SIGMA_SIDE / SIGMA_AHEAD)
-_BEHIND_RATIO = np.float32(-SIGMA_SIDE / SIGMA_BEHIND)
-# exp(-60) ~ 1e-26 counts as nothing next to any nearer neighbour, and clamping there keeps exp
-# off its (tenfold slower) underflow path
-_MAX_GAUSS_EXPONENT = np.float32(60.0)
 CHUNK_ELEMENTS = 1 << 16  # (egos x C x (H + 1) x M) per chunk: ~0.5 MB of complex64, cache-sized
-
-
-def _points(z: np.ndarray) -> np.ndarray:
-    """(...) complex as (..., 2) float (x, y)."""
-    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
 
 
 def as_complex(points: np.ndarray) -> np.ndarray:
@@ -50,7 +40,7 @@ def shift_to_best(cost: np.ndarray) -> np.ndarray:
 
 def neighbour_weights(valid: np.ndarray) -> np.ndarray:
     """(B, M) weights 1 / n_valid for valid neighbours, 0 for padding."""
-    return valid / np.maximum(valid.sum(axis=-1, keepdims=True), 1)
+    return valid / np.maximum(np.count_nonzero(valid, axis=-1, keepdims=True), 1)
 
 
 def neighbour_frames(nb_vel: np.ndarray) -> np.ndarray:
@@ -72,28 +62,35 @@ def goal_cost(traj: np.ndarray, goal: np.ndarray, start: np.ndarray, freeze: boo
     overshoot of its rollout. (A distance that only shrinks is unaffected either way.) The
     published differential-drive code sums the distances as they are (``freeze=False``).
     """
-    dist = np.abs(traj - goal[:, None, None])  # (B, H, C)
-    total = dist.sum(axis=1)
+    b, h, c = traj.shape
+    work = cached(_GoalWork, b, h, c) if b <= SMALL_BATCH else _GoalWork(b, h, c)
+    np.subtract(traj, goal[:, None, None], out=work.offsets)
+    rollout = np.abs(work.offsets, out=work.rollout)
+    total = np.add.reduce(rollout, axis=1)
     if not freeze:
         return GOAL_SCALE * total
-    d0 = np.abs(start - goal)[:, None]
-    growing = (dist[:, 0] > d0) & (np.diff(dist, axis=1) > 0.0).all(axis=1)
-    closest = dist.min(axis=1)
-    # step k comes after the (first) closest approach iff the minimum is reached before k
-    after = _prefix_min(dist[:, :-1]) == closest[:, None]
-    excess = dist[:, 1:] - closest[:, None]
+    work.now[...] = np.abs(start - goal)[:, None]
+    growing = np.logical_and.reduce(np.greater(rollout, work.before, out=work.rising), axis=1)
+    closest = np.minimum.reduce(rollout, axis=1)
+    # step k comes after the (first) closest approach iff that approach is at an earlier step
+    after = np.greater(work.later_steps, rollout.argmin(axis=1)[:, None], out=work.after)
+    excess = np.subtract(work.later, closest[:, None], out=work.excess)
     excess *= after
-    return GOAL_SCALE * np.where(growing, total, total - excess.sum(axis=1))
+    return GOAL_SCALE * np.where(growing, total, total - np.add.reduce(excess, axis=1))
 
 
-def _prefix_min(x: np.ndarray) -> np.ndarray:
-    """Running minimum along axis 1 by doubling (log2 H whole-plane steps, no scan)."""
-    out = x.copy()
-    shift = 1
-    while shift < out.shape[1]:
-        np.minimum(out[:, shift:], out[:, :-shift], out=out[:, shift:])
-        shift *= 2
-    return out
+class _GoalWork:
+    """Scratch of ``goal_cost``: distances (B, H + 1, C) with the current one in row 0."""
+
+    def __init__(self, b: int, h: int, c: int) -> None:
+        self.offsets = np.empty((b, h, c), dtype=np.complex128)
+        dist = np.empty((b, h + 1, c))
+        self.now, self.before, self.rollout = dist[:, 0], dist[:, :-1], dist[:, 1:]
+        self.later = self.rollout[:, 1:]
+        self.later_steps = np.arange(1, h)[:, None]
+        self.rising = np.empty((b, h, c), dtype=bool)
+        self.after = np.empty((b, h - 1, c), dtype=bool)
+        self.excess = np.empty((b, h - 1, c))
 
 
 def interactions(
@@ -112,9 +109,9 @@ def interactions(
     max(a r_ahead, -a r_behind)^2, which picks the branch by the sign without a select.
 
     windings: for ``start`` = (ego position (B,), neighbour positions (B, M)), the winding
-    number of each neighbour around the ego from now to the horizon end (see ``_windings``).
-    Rotating and scaling all offsets by the same neighbour frame leaves it unchanged, so the
-    rotated offsets serve both terms.
+    number of each neighbour around the ego from now to the horizon end (see
+    ``interaction_kernel.Chunk.windings``). Rotating and scaling all offsets by the same
+    neighbour frame leaves it unchanged, so the rotated offsets serve both terms.
 
     Layout: the offsets of a chunk of egos come from one stacked matrix product per step into
     contiguous (H, M, C) float32 planes of along and side, so the elementwise work runs over long
@@ -122,99 +119,32 @@ def interactions(
     """
     b, h, c = traj.shape
     m = nb_traj.shape[-1]
-    density = np.zeros((b, c))
-    windings = None if start is None else np.zeros((b, m, c))
     if b == 0 or m == 0:
-        return density, None if windings is None else windings.transpose(0, 2, 1)
-    first = 0 if start is None else 1
-    steps = h + first
-    # Offsets as one product per step: [along; side] (2, M) = rows (M, 3) @ [x; y; 1] (3, C)
-    ego = np.empty((b, 1, steps, 3, c), dtype=np.float32)
-    ego[:, 0, first:, :2] = _points(traj).transpose(0, 1, 3, 2)
-    ego[:, 0, :, 2] = 1.0
-    nb = nb_traj
-    if start is not None:
-        ego[:, 0, 0, :2] = _points(start[0])[:, :, None]
-        nb = np.concatenate((start[1][:, None, :], nb_traj), axis=1)
-    frames = frames * _SIDE_SCALE  # (B, M) scaled cos - i sin: along + i side = offset * frame
-    heading = np.conj(frames)  # (cos, sin): the along row; i heading = (-sin, cos): the side row
-    rows = np.empty((b, 2, steps, m, 3), dtype=np.float32)
-    rows[..., :2] = _points(np.stack((heading, 1j * heading), axis=1))[:, :, None]
-    rows[..., 2] = -_points(nb * frames[:, None, :]).transpose(0, 3, 1, 2)
-    w32 = weights.astype(np.float32)[:, None, :]  # (B, 1, M)
-
-    chunk = max(1, CHUNK_ELEMENTS // (c * steps * m))
-    n = min(chunk, b)
-    planes = np.empty((n, 2, steps, m, c), dtype=np.float32)
-    f1_buf = np.empty((n, h, m, c), dtype=np.float32)
-    f2_buf = np.empty_like(f1_buf)
-    if start is not None:
-        masks = np.empty((3, n, steps, m, c), dtype=bool)
-        turns = np.empty((n, h, m, c), dtype=np.int8)
-    for lo in range(0, b, chunk):
-        hi = min(b, lo + chunk)
-        k = hi - lo
-        f1, f2, out = f1_buf[:k], f2_buf[:k], planes[:k]
-        np.matmul(rows[lo:hi], ego[lo:hi], out=out)
-        a_all, s_all = out[:, 0], out[:, 1]
-        a, s = a_all[:, first:], s_all[:, first:]
-
-        np.multiply(a, _AHEAD_RATIO, out=f1)
-        np.multiply(a, _BEHIND_RATIO, out=f2)
-        np.maximum(f1, f2, out=f1)
-        np.square(f1, out=f1)
-        np.square(s, out=f2)
-        f1 += f2
-        np.minimum(f1, _MAX_GAUSS_EXPONENT, out=f1)
-        np.negative(f1, out=f1)
-        np.exp(f1, out=f1)
-        density[lo:hi] = np.matmul(w32[lo:hi], f1.sum(axis=1))[:, 0]
-
-        if start is not None:
-            windings[lo:hi] = _windings(a_all, s_all, f1, f2, masks[:, :k], turns[:k])
+        return np.zeros((b, c)), None if start is None else np.zeros((b, c, m))
+    now = start is not None
+    chunk = max(1, CHUNK_ELEMENTS // (c * (h + now) * m))
+    windings = np.empty((b, m, c)) if now else None
+    if b <= chunk:  # one ego (an agent) or a small batch: one chunk, every array cached
+        offsets = cached(kernel.Offsets, b, h, m, c, now).load(traj, nb_traj, frames, weights, start)
+        work = cached(kernel.Chunk, b, h, m, c, now)
+        np.matmul(offsets.rows, offsets.ego, out=work.planes)
+        if windings is not None:
+            work.windings(windings)
+        density = work.density(offsets.weights)[:, 0].astype(np.float64)
+    else:
+        offsets = kernel.Offsets(b, h, m, c, now).load(traj, nb_traj, frames, weights, start)
+        density = np.empty((b, c))
+        for lo in range(0, b, chunk):
+            hi = min(b, lo + chunk)
+            work = cached(kernel.Chunk, hi - lo, h, m, c, now)
+            np.matmul(offsets.rows[lo:hi], offsets.ego[lo:hi], out=work.planes)
+            if windings is not None:
+                work.windings(windings[lo:hi])
+            density[lo:hi] = work.density(offsets.weights[lo:hi])[:, 0]
     if windings is None:
         return density, None
     windings /= 2.0 * np.pi
     return density, windings.transpose(0, 2, 1)
-
-
-def _windings(
-    a: np.ndarray,
-    s: np.ndarray,
-    cross: np.ndarray,
-    scratch: np.ndarray,
-    masks: np.ndarray,
-    turns: np.ndarray,
-) -> np.ndarray:
-    """(k, M, C) winding numbers x 2 pi of offsets (a + i s) (k, H + 1, M, C); step 0 is now.
-
-    The sum of the signed increments delta_k in (-pi, pi] (an exact reversal counts as +pi)
-    equals theta_H - theta_0 + 2 pi n, theta = atan2 in (-pi, pi] and n the net number of
-    times the increments cross the cut at pi: from theta in (0, pi] ("upper") to (-pi, 0]
-    counter-clockwise (cross >= 0) counts +1, from (-pi, 0] to (0, pi] clockwise (cross < 0)
-    counts -1. Two arctangents per neighbour and candidate instead of H (step 0 is the same for
-    every candidate); the cut test needs only signs. ``cross``, ``scratch`` (k, H, M, C)
-    float32, ``masks`` (3, k, H + 1, M, C) bool and ``turns`` (k, H, M, C) int8 are work space.
-    """
-    a += np.float32(0.0)  # -0.0 -> +0.0, so the sign tests agree with atan2
-    s += np.float32(0.0)
-    np.multiply(a[:, :-1], s[:, 1:], out=cross)
-    np.multiply(s[:, :-1], a[:, 1:], out=scratch)
-    cross -= scratch
-    upper, on_axis, left = masks
-    np.greater(s, 0.0, out=upper)
-    np.equal(s, 0.0, out=on_axis)
-    np.less(a, 0.0, out=left)
-    on_axis &= left
-    upper |= on_axis  # theta in (0, pi]
-    agree = left[:, :-1]
-    np.greater_equal(cross, 0.0, out=agree)
-    np.equal(agree, upper[:, :-1], out=agree)  # the turn's sense matches the side it leaves
-    np.subtract(upper[:, :-1].view(np.int8), upper[:, 1:].view(np.int8), out=turns)
-    turns *= agree
-    theta = np.arctan2(s[:, -1], a[:, -1])
-    theta -= np.arctan2(s[:, 0, :, :1], a[:, 0, :, :1])
-    return theta + (2.0 * np.pi) * turns.sum(axis=1, dtype=np.int16)
 
 
 def boundary_density(
@@ -224,22 +154,57 @@ def boundary_density(
 
     Negligible inside the table, exploding once outside (m < 0). The published code divides
     each step's term by 4 (its prediction feature count, where a horizon length was meant);
-    kept so the published weights mean the same.
+    kept so the published weights mean the same. The margins come from two broadcast
+    subtractions, coordinate - wall (the negated margin at the upper walls, whose sign the
+    factor -2 / +2 takes back).
     """
+    b, h, c = traj.shape
+    work = cached(_WallWork, b, h, c) if b <= SMALL_BATCH else _WallWork(b, h, c)
+    x_walls, y_walls = _walls(table)
+    np.subtract(traj.real, x_walls, out=work.offsets[:2])
+    np.subtract(traj.imag, y_walls, out=work.offsets[2:])
+    exponent = np.multiply(_WALL_FACTORS, work.offsets, out=work.exponent)
+    exponent *= np.abs(work.offsets, out=work.offsets)
+    exponent /= sigma**2
+    np.minimum(exponent, work.cap, out=exponent)
+    return np.exp(exponent, out=exponent).sum(axis=(0, 2)) / WALL_DIVISOR
+
+
+_WALL_FACTORS = np.array([-2.0, 2.0, -2.0, 2.0])[:, None, None, None]  # xmin, xmax, ymin, ymax
+
+
+class _WallWork:
+    """Scratch of ``boundary_density``: (4, B, H, C) per wall, in the order of ``table``."""
+
+    def __init__(self, b: int, h: int, c: int) -> None:
+        self.offsets = np.empty((4, b, h, c))
+        self.exponent = np.empty((4, b, h, c))
+        self.cap = np.full((4, b, h, c), _MAX_WALL_EXPONENT)
+
+
+@lru_cache(maxsize=8)
+def _walls(table: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(xmin, xmax) and (ymin, ymax), each (2, 1, 1, 1) against (B, H, C) coordinates."""
     xmin, xmax, ymin, ymax = table
-    x, y = traj.real, traj.imag
-    margins = np.stack((x - xmin, xmax - x, y - ymin, ymax - y))  # (4, B, H, C)
-    exponent = np.minimum(-2.0 * margins * np.abs(margins) / sigma**2, _MAX_WALL_EXPONENT)
-    return np.exp(exponent).sum(axis=(0, 2)) / WALL_DIVISOR
+    return np.array([xmin, xmax])[:, None, None, None], np.array([ymin, ymax])[:, None, None, None]
 
 
 def winding_cost(
-    windings: np.ndarray, targets: np.ndarray, alphas: np.ndarray, valid: np.ndarray
+    windings: np.ndarray,
+    targets: np.ndarray,
+    alphas: np.ndarray,
+    valid: np.ndarray,
+    nb_weights: np.ndarray | None = None,
 ) -> np.ndarray:
-    """mean_j alpha_j (w_j - w*_j)^2 over valid neighbours (WNumMPC)."""
+    """mean_j alpha_j (w_j - w*_j)^2 over valid neighbours (WNumMPC).
+
+    ``nb_weights`` is ``neighbour_weights(valid)`` when the caller already has it.
+    """
     err = windings - targets[:, None, :]
     err *= err
-    weight = np.where(valid, alphas, 0.0) * neighbour_weights(valid)
+    if nb_weights is None:
+        nb_weights = neighbour_weights(valid)
+    weight = np.where(valid, alphas, 0.0) * nb_weights
     return (err @ weight[:, :, None])[..., 0]
 
 
@@ -249,7 +214,12 @@ def tmpc_winding_cost(windings: np.ndarray, valid: np.ndarray) -> np.ndarray:
     This is the WNumMPC term with every target 0 and a constant negative weight, as the paper
     defines T-MPC.
     """
-    return -((windings * windings) @ neighbour_weights(valid)[:, :, None])[..., 0]
+    return -mean_square_windings(windings, neighbour_weights(valid))
+
+
+def mean_square_windings(windings: np.ndarray, nb_weights: np.ndarray) -> np.ndarray:
+    """mean_j w_j^2 (B, C) with ``nb_weights = neighbour_weights(valid)``: minus the T-MPC term."""
+    return ((windings * windings) @ nb_weights[:, :, None])[..., 0]
 
 
 def _time_major(points: np.ndarray) -> np.ndarray:

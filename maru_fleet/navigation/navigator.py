@@ -87,8 +87,8 @@ class Navigator:
             raise ValueError("method 'wnum' needs a planner; build it with make_navigator")
         self._step = 0
         self._offsets: np.ndarray | None = None
-        self._targets: np.ndarray | None = None
-        self._alphas: np.ndarray | None = None
+        self._plan: np.ndarray | None = None  # (B, M, 2): target and alpha per nearest-first rank
+        self._row_index = np.zeros((0, 1), dtype=np.int64)
 
     @property
     def planner_trained(self) -> bool | None:
@@ -124,21 +124,25 @@ class Navigator:
             raise ValueError(f"offsets must be {batch_size} integers in [0, {period})")
         self._offsets = offsets.copy()
         self._step = 0
-        self._targets = None
-        self._alphas = None
+        self._plan = None
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the egos ``rows`` (bool mask or indices), e.g. when some episodes end."""
         if self._offsets is None:
             raise RuntimeError("Navigator.keep before reset: call reset(batch_size, rng) first")
         self._offsets = self._offsets[rows]
-        if self._targets is not None and self._alphas is not None:
-            self._targets = self._targets[rows]
-            self._alphas = self._alphas[rows]
+        if self._plan is not None:
+            self._plan = self._plan[rows]
+
+    def _rows(self, b: int) -> np.ndarray:
+        """(B, 1) ego indices, kept between steps (the batch changes only when episodes end)."""
+        if self._row_index.shape[0] != b:
+            self._row_index = np.arange(b)[:, None]
+        return self._row_index
 
     def _replan_mask(self) -> np.ndarray:
         assert self._offsets is not None
-        if self._step == 0 or self._targets is None:
+        if self._step == 0 or self._plan is None:
             return np.ones(self._offsets.shape, dtype=bool)
         return self._step % self.config.plan_period == self._offsets
 
@@ -154,60 +158,65 @@ class Navigator:
         obs = order = slot_targets = slot_alphas = None
         if self.config.method == "wnum":
             replanned = self._replan_mask()
-            obs, order = self._observe(ego, nb, replanned)
-            self._update_plan(obs, replanned, nb.max_neighbours)
-            rows = np.arange(b)[:, None]
-            slot_targets = np.empty_like(self._targets)
-            slot_alphas = np.empty_like(self._alphas)
-            slot_targets[rows, order] = self._targets
-            slot_alphas[rows, order] = self._alphas
+            n_replanned = np.count_nonzero(replanned)
+            obs, order = self._observe(ego, nb, replanned, n_replanned)
+            plan = self._update_plan(obs, replanned, n_replanned, nb.max_neighbours)
+            slots = np.empty_like(plan)  # the plan moved from rank order to neighbour slots
+            slots[self._rows(b), order] = plan
+            slot_targets, slot_alphas = slots[..., 0], slots[..., 1]
 
         to_goal = ego.goal - ego.pos
-        active = np.einsum("bi,bi->b", to_goal, to_goal) > self.config.goal_tolerance**2
-        controls = np.zeros((b, 2))
-        if active.all():
+        active = np.add.reduce(to_goal * to_goal, axis=-1) > self.config.goal_tolerance**2
+        n_active = np.count_nonzero(active)
+        if n_active == b:
             controls = self._decide(ego, nb, slot_targets, slot_alphas)
-        elif active.any():
-            idx = np.flatnonzero(active)
-            controls[idx] = self._decide(
-                ego.take(idx),
-                nb.take(idx),
-                None if slot_targets is None else slot_targets[idx],
-                None if slot_alphas is None else slot_alphas[idx],
-            )
+        else:
+            controls = np.zeros((b, 2))
+            if n_active:
+                idx = np.flatnonzero(active)
+                controls[idx] = self._decide(
+                    ego.take(idx),
+                    nb.take(idx),
+                    None if slot_targets is None else slot_targets[idx],
+                    None if slot_alphas is None else slot_alphas[idx],
+                )
         self._step += 1
         return Decision(
             controls,
             replanned,
             obs,
-            None if self._targets is None else self._targets.copy(),
-            None if self._alphas is None else self._alphas.copy(),
+            None if self._plan is None else self._plan[..., 0].copy(),
+            None if self._plan is None else self._plan[..., 1].copy(),
             order,
         )
 
     @staticmethod
     def _observe(
-        ego: EgoBatch, nb: NeighbourBatch, replanned: np.ndarray
+        ego: EgoBatch, nb: NeighbourBatch, replanned: np.ndarray, n_replanned: int
     ) -> tuple[np.ndarray, np.ndarray]:
         """Observations for the egos that replan (NaN rows for the others), order for all."""
-        if replanned.all():
+        if n_replanned == ego.size:
             return encode_observation(ego, nb)
         order = neighbour_order(ego, nb)
-        obs = np.full((ego.size, observation_size(nb.max_neighbours)), np.nan, dtype=np.float32)
-        if replanned.any():
+        obs = np.empty((ego.size, observation_size(nb.max_neighbours)), dtype=np.float32)
+        obs.fill(np.nan)
+        if n_replanned:
             idx = np.flatnonzero(replanned)
             obs[idx] = encode_observation(ego.take(idx), nb.take(idx))[0]
         return obs, order
 
-    def _update_plan(self, obs: np.ndarray, replanned: np.ndarray, m: int) -> None:
-        if self._targets is None or self._targets.shape != (obs.shape[0], m):
-            self._targets = np.zeros((obs.shape[0], m))
-            self._alphas = np.zeros((obs.shape[0], m))
-        if replanned.any():
+    def _update_plan(
+        self, obs: np.ndarray, replanned: np.ndarray, n_replanned: int, m: int
+    ) -> np.ndarray:
+        """The plan (B, M, 2) after the egos in ``replanned`` asked the planner for a new one."""
+        if self._plan is None or self._plan.shape != (obs.shape[0], m, 2):
+            self._plan = np.zeros((obs.shape[0], m, 2))
+        if n_replanned:
             assert self.planner is not None
             targets, alphas = self.planner.plan(obs[replanned])
-            self._targets[replanned] = np.asarray(targets, dtype=float)
-            self._alphas[replanned] = np.asarray(alphas, dtype=float)
+            self._plan[replanned, :, 0] = np.asarray(targets, dtype=float)
+            self._plan[replanned, :, 1] = np.asarray(alphas, dtype=float)
+        return self._plan
 
     def _decide(
         self,

@@ -53,10 +53,14 @@ def _as_complex(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
 
 
+def _as_points(z: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
+
+
 def neighbour_order(ego: EgoBatch, nb: NeighbourBatch) -> np.ndarray:
     """(B, M) neighbour slot indices nearest first; padding last (stable on ties)."""
     dist = np.abs(_as_complex(nb.pos) - _as_complex(ego.pos)[:, None])
-    return np.argsort(np.where(nb.valid, dist, np.inf), axis=-1, kind="stable")
+    return np.where(nb.valid, dist, np.inf).argsort(axis=-1, kind="stable")
 
 
 def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, np.ndarray]:
@@ -73,13 +77,11 @@ def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, n
     frame = np.where(goal_dist > 0.0, np.conj(to_goal) / np.where(goal_dist > 0.0, goal_dist, 1.0), 1.0)
     rel_world = _as_complex(nb.pos) - pos[:, None]
     dist = np.abs(rel_world)
-    order = np.argsort(np.where(nb.valid, dist, np.inf), axis=-1, kind="stable")
+    order = np.where(nb.valid, dist, np.inf).argsort(axis=-1, kind="stable")
 
     obs = np.empty((b, SELF_FEATURES + NEIGHBOUR_FEATURES * m), dtype=np.float32)
-    v_self = _as_complex(ego.vel) * frame
-    obs[:, 0] = v_self.real
-    obs[:, 1] = v_self.imag
-    obs[:, 2] = wrap_angle(ego.heading + np.angle(frame))
+    obs[:, :2] = _as_points(_as_complex(ego.vel) * frame)
+    obs[:, 2] = wrap_angle(ego.heading + np.arctan2(frame.imag, frame.real))
     obs[:, 3] = ego.radius
     obs[:, 4] = goal_dist
 
@@ -88,18 +90,15 @@ def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, n
     rel = (rel_world * frame[:, None])[rows, order]
     v_nb = (_as_complex(nb.vel) * frame[:, None])[rows, order]
     radius = nb.radius[rows, order]
-    feat[..., 0] = rel.real
-    feat[..., 1] = rel.imag
-    feat[..., 2] = v_nb.real
-    feat[..., 3] = v_nb.imag
+    feat[..., 0:2] = _as_points(rel)
+    feat[..., 2:4] = _as_points(v_nb)
     feat[..., 4] = radius
     feat[..., 5] = dist[rows, order] - radius - ego.radius[:, None]
-    feat[..., 6] = np.where(np.abs(v_nb) > 0.0, np.angle(v_nb), 0.0)
-    padding = ~nb.valid[rows, order]
-    if padding.any():
+    feat[..., 6] = np.where(np.abs(v_nb) > 0.0, np.arctan2(v_nb.imag, v_nb.real), 0.0)
+    if np.count_nonzero(nb.valid) < b * m:
         pad = np.zeros(NEIGHBOUR_FEATURES, dtype=np.float32)
         pad[5] = PAD_DISTANCE
-        feat[padding] = pad
+        feat[~nb.valid[rows, order]] = pad
     return obs, order
 
 

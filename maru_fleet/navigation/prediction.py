@@ -6,6 +6,7 @@ any other predictor that returns (B, M, H, 2) positions can be plugged into the 
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -20,10 +21,21 @@ class Predictor(Protocol):
 
 
 class ConstantVelocityPredictor:
-    """p_j(k) = p_j + k dt v_j."""
+    """p_j(k) = p_j + k dt v_j.
+
+    The (B, M, H, 2) result is a view of a step-major (B, H, M, 2) array, the layout the cost
+    terms work in, so the Controller takes it without a copy.
+    """
 
     def predict(self, nb: NeighbourBatch, horizon: int, dt: float) -> np.ndarray:
-        t = dt * np.arange(1, horizon + 1, dtype=float)[:, None]  # (H, 1)
-        out = t * nb.vel[:, :, None, :]
-        out += nb.pos[:, :, None, :]
-        return out
+        out = _step_times(horizon, dt) * nb.vel[:, None]
+        out += nb.pos[:, None]
+        return out.transpose(0, 2, 1, 3)
+
+
+@lru_cache(maxsize=8)
+def _step_times(horizon: int, dt: float) -> np.ndarray:
+    """(H, 1, 1) times k dt of steps 1..H (read-only: shared by every call)."""
+    t = dt * np.arange(1, horizon + 1, dtype=float)[:, None, None]
+    t.flags.writeable = False
+    return t

@@ -13,6 +13,11 @@ Diff-drive candidates are held constant over the horizon; holonomic ones keep th
 heading frame (16 headings offset by half a step x 5 speeds) and turned into world-frame
 commands by ``controls(ego, candidates)``; diff-drive candidates are frame-free (v, psi).
 The batch simulator and the simulated driver integrate with exactly ``step``.
+
+The Controller rolls out the same candidates every step, so ``prepare(candidates, horizon, dt)``
+computes what does not depend on the egos once (the whole diff-drive path shape, the
+holonomic gains and aim offsets) and returns a ``Rollout`` for the per-step work; at one ego
+(an agent process) that work is a few dozen small numpy calls, so every call counts.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Protocol
 
 import numpy as np
 
+from maru_fleet.navigation.scratch import SMALL_BATCH, cached
 from maru_fleet.navigation.state import EgoBatch
 from maru_fleet.navigation.winding import wrap_angle
 
@@ -35,6 +41,18 @@ HOLONOMIC_STOP_SPEED = 1e-4
 AIM_HORIZONS = 10.0  # the published rollout aims each candidate 10 horizons' travel ahead
 
 
+class Rollout(Protocol):
+    """One candidate set, horizon and step prepared for rolling out many ego batches."""
+
+    def positions(self, ego: EgoBatch) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex x + iy after steps 1..H."""
+        ...
+
+    def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
+        """The commands (B, 2) of candidate ``best[b]`` for each ego, as ``controls`` gives them."""
+        ...
+
+
 class RobotModel(Protocol):
     """What the Controller and the simulator need from a robot model."""
 
@@ -44,6 +62,8 @@ class RobotModel(Protocol):
     def candidates(self) -> np.ndarray: ...
 
     def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray: ...
+
+    def prepare(self, candidates: np.ndarray, horizon: int, dt: float) -> Rollout: ...
 
     def rollout(
         self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
@@ -70,6 +90,100 @@ def _as_points(z: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only: prepared tables are shared by every step."""
+    a.flags.writeable = False
+    return a
+
+
+# the step's five ufuncs, bound once: at one ego each call is a microsecond, the lookup a tenth
+_STEP_UFUNCS = (np.absolute, np.divide, np.multiply, np.add, np.subtract)
+
+
+class _HolonomicWork:
+    """Scratch (B, C) of the holonomic step: V, gain / |D| (as complex), |D| and the push.
+
+    gain / |D| lives in the real part of a complex array whose imaginary part stays exactly 0,
+    so its product with D is a plain complex multiply instead of a casting loop.
+    """
+
+    def __init__(self, b: int, c: int) -> None:
+        scale = np.zeros((b, c), dtype=np.complex128)
+        self.buffers = (
+            np.empty((b, c), dtype=np.complex128),
+            scale,
+            scale.real,
+            np.empty((b, c)),
+            np.empty((b, c), dtype=np.complex128),
+        )
+
+
+@dataclass(frozen=True)
+class HolonomicRollout:
+    """The published MPC's model of the holonomic ego, for one candidate set.
+
+    Each candidate aims at a far point, p_0 + 10 T u (T the horizon in seconds, u the
+    world-frame command), and every step re-aims the command at it from where the ego has got
+    to: r_k = |u| unit(aim - p_{k-1}); the current velocity persists and the command ramps in,
+    v_k = v_{k-1} + dt r_k, p_k = p_{k-1} + dt v_k. Re-aiming makes each step depend on the
+    last, hence the loop over the H steps (vectorised over egos and candidates). With V = dt v
+    and D = aim - p the step is V_k = V_{k-1} + dt^2 |u| D_{k-1} / |D_{k-1}|, D_k = D_{k-1} - V_k:
+    five numpy calls per step, none allocating.
+    """
+
+    commands: np.ndarray  # (C,) complex candidates in the heading frame
+    still: np.ndarray  # (C,) bool, zero-speed candidates
+    gain: np.ndarray  # (1, C) dt^2 |u|
+    reach: float  # the aim's distance in units of the command: 10 horizons in seconds
+    horizon: int
+    dt: float
+
+    def _world(self, ego: EgoBatch) -> np.ndarray:
+        """(B, C) complex world commands: candidate x + iy turned by e^(i heading)."""
+        return self.commands[None, :] * np.exp(1j * ego.heading)[:, None]
+
+    def positions(self, ego: EgoBatch) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex x + iy after steps 1..H."""
+        last = self.reach * self._world(ego) + self.still  # D_0 = aim - p_0
+        aim = _as_complex(ego.pos)[:, None] + last
+        b, c = last.shape
+        to_aim = np.empty((b, self.horizon, c), dtype=np.complex128)
+        work = cached(_HolonomicWork, b, c) if b <= SMALL_BATCH else _HolonomicWork(b, c)
+        step, scale, scale_real, magnitude, push = work.buffers
+        np.multiply(self.dt, _as_complex(ego.vel)[:, None], out=step)
+        gain = self.gain
+        absolute, divide, multiply, add, subtract = _STEP_UFUNCS
+        for out in to_aim.transpose(1, 0, 2):  # D_k of every ego, step by step
+            absolute(last, magnitude)
+            divide(gain, magnitude, scale_real)
+            multiply(last, scale, push)
+            add(step, push, step)
+            last = subtract(last, step, out)
+        return subtract(aim[:, None, :], to_aim, to_aim)
+
+    def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
+        """World-frame commands (B, 2) of the chosen candidates."""
+        return _as_points(self.commands[best] * np.exp(1j * ego.heading))
+
+
+@dataclass(frozen=True)
+class DiffDriveRollout:
+    """A diff-drive candidate set's path in the ego frame, turned and moved onto each ego."""
+
+    path: np.ndarray  # (H, C) complex, relative to a pose at the origin facing +x
+    candidates: np.ndarray  # (C, 2) (v, psi)
+
+    def positions(self, ego: EgoBatch) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex."""
+        out = np.exp(1j * ego.heading)[:, None, None] * self.path
+        out += _as_complex(ego.pos)[:, None, None]
+        return out
+
+    def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
+        """The chosen (v, psi) (B, 2): diff-drive commands do not depend on the frame."""
+        return self.candidates[best]
+
+
 @dataclass(frozen=True)
 class HolonomicModel:
     """Holonomic disc with the published code's smoothed velocity response."""
@@ -91,45 +205,31 @@ class HolonomicModel:
 
     def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
         """World-frame commands (B, C, 2): candidates rotated by each ego's heading."""
-        return _as_points(self._world_complex(ego, candidates))
+        return _as_points(_as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None])
 
-    @staticmethod
-    def _world_complex(ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
-        """(B, C) complex world commands: candidate x + iy turned by e^(i heading)."""
-        return _as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None]
+    def prepare(self, candidates: np.ndarray, horizon: int, dt: float) -> HolonomicRollout:
+        """The rollout of ``candidates`` (C, 2) over ``horizon`` steps of ``dt``."""
+        commands = _frozen(_as_complex(candidates).copy())
+        speed = np.abs(commands)
+        return HolonomicRollout(
+            commands=commands,
+            # a zero-speed candidate never moves its aim off p_0: shift it so unit() stays finite
+            still=_frozen(speed == 0.0),
+            gain=_frozen((dt * dt) * speed[None, :]),  # (1, C): same shape as one ego's row
+            reach=AIM_HORIZONS * horizon * dt,
+            horizon=horizon,
+            dt=dt,
+        )
 
     def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2) after steps 1..H (see ``rollout_complex``)."""
+        """Predicted positions (B, C, H, 2) after steps 1..H (see ``HolonomicRollout``)."""
         return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
 
     def rollout_complex(
         self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
     ) -> np.ndarray:
-        """Predicted positions (B, H, C) as complex x + iy, as the published MPC models the ego.
-
-        Each candidate aims at a far point, p_0 + 10 T u (T the horizon in seconds), and every
-        step re-aims the command at it from where the ego has got to: r_k = |u| unit(aim -
-        p_{k-1}); the current velocity persists and the command ramps in, v_k = v_{k-1} + dt r_k,
-        p_k = p_{k-1} + dt v_k. Re-aiming makes each step depend on the last, hence the loop over
-        the H steps (vectorised over egos and candidates). With V = dt v the step is
-        V_k = V_{k-1} + dt^2 |u| unit(aim - p_{k-1}), p_k = p_{k-1} + V_k.
-        """
-        u = self._world_complex(ego, candidates)  # (B, C)
-        speed = np.abs(_as_complex(candidates))  # (C,)
-        # a zero-speed candidate never moves its aim off p_0: shift it so unit() stays finite
-        last = (AIM_HORIZONS * horizon * dt) * u + (speed == 0.0)  # D_0 = aim - p_0
-        aim = _as_complex(ego.pos)[:, None] + last
-        gain = (dt * dt) * speed
-        # track D_k = aim - p_k: V_k = V_{k-1} + gain unit(D_{k-1}), D_k = D_{k-1} - V_k
-        to_aim = np.empty((u.shape[0], horizon, u.shape[1]), dtype=np.complex128)
-        step = np.broadcast_to(dt * _as_complex(ego.vel)[:, None], u.shape).copy()
-        scale = np.empty(u.shape, dtype=np.float64)
-        push = np.empty_like(u)
-        for k in range(horizon):
-            np.divide(gain, np.abs(last, out=scale), out=scale)
-            step += np.multiply(last, scale, out=push)
-            last = np.subtract(last, step, out=to_aim[:, k])
-        return np.subtract(aim[:, None, :], to_aim, out=to_aim)
+        """Predicted positions (B, H, C) as complex x + iy (see ``HolonomicRollout``)."""
+        return self.prepare(candidates, horizon, dt).positions(ego)
 
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Commands scaled onto the disc |u| <= v_max."""
@@ -174,22 +274,28 @@ class DiffDriveModel:
         """(B, C, 2): diff-drive commands do not depend on the frame."""
         return np.broadcast_to(candidates[None], (ego.size,) + candidates.shape)
 
+    def prepare(self, candidates: np.ndarray, horizon: int, dt: float) -> DiffDriveRollout:
+        """The rollout of ``candidates`` (C, 2): each step moves along the midpoint heading.
+
+        Relative to the ego's pose the path of a constant (v, psi) is the same at every step, so
+        it is computed here once: step i turns by theta0 + (i + 1/2) psi dt.
+        """
+        v = candidates[:, 0]
+        psi = candidates[:, 1]
+        half = np.arange(horizon, dtype=float) + 0.5
+        turn = np.exp(1j * (half[:, None] * (psi * dt)[None, :]))  # (H, C)
+        path = np.cumsum((v * dt)[None, :] * turn, axis=0)
+        return DiffDriveRollout(_frozen(path), _frozen(np.array(candidates, dtype=float)))
+
     def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2) (see ``rollout_complex``)."""
+        """Predicted positions (B, C, H, 2) (see ``prepare``)."""
         return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
 
     def rollout_complex(
         self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
     ) -> np.ndarray:
-        """Predicted positions (B, H, C) as complex: each step moves along the midpoint heading."""
-        v = candidates[:, 0]
-        psi = candidates[:, 1]
-        half = np.arange(horizon, dtype=float) + 0.5  # midpoint of step i: theta0 + (i + 1/2) psi dt
-        turn = np.exp(1j * (half[:, None] * (psi * dt)[None, :]))  # (H, C), shared by all egos
-        path = np.cumsum((v * dt)[None, :] * turn, axis=0)
-        out = np.exp(1j * ego.heading)[:, None, None] * path
-        out += _as_complex(ego.pos)[:, None, None]
-        return out
+        """Predicted positions (B, H, C) as complex (see ``prepare``)."""
+        return self.prepare(candidates, horizon, dt).positions(ego)
 
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Each wheel speed clipped to +-v_pref (what the robot's firmware does)."""

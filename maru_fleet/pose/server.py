@@ -121,6 +121,8 @@ class PoseServer:
             if now > next_t:
                 late += int((now - next_t) / self.period) + 1
                 next_t = now + self.period
+            elif next_t > now + self.period:  # the simulation restarted: its clock went back
+                next_t = now + self.period
             if time.monotonic() >= report_at:
                 lost = [r.robot_id for r in snapshot.robots if r.lost]
                 on_camera = [r.robot_id for r in snapshot.robots if r.source == "camera"]

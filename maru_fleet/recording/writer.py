@@ -2,7 +2,9 @@
 
 Chunks are small and closed often (by size, and by a timer when traffic is quiet), each one
 flushed and fsynced, so a recorder killed without warning leaves a file readable up to its last
-closed chunk. A clean ``close`` writes the summary so viewers can seek.
+closed chunk. A clean ``close`` writes the summary so viewers can seek. Closing chunks that
+often makes many of them, so their index goes to a spool on disk until then, not to memory
+(`mcap_writer`).
 """
 
 from __future__ import annotations
@@ -16,11 +18,11 @@ from pathlib import Path
 from typing import Protocol, TypeVar
 
 import pydantic_core
-from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ValidationError
 
 from maru_fleet.keys import Keys
 from maru_fleet.messages import FleetSnapshot, Goal, Message
+from maru_fleet.recording.mcap_writer import SpooledChunkWriter
 from maru_fleet.recording.scene import SceneUpdate, scene_update
 from maru_fleet.recording.schemas import SCENE_TOPIC, Liveliness, TopicTable, schema_bytes, schema_name
 
@@ -60,8 +62,7 @@ class McapRecording:
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} already exists: choose another file, or overwrite it on purpose")
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="maru-fleet recorder")
+        self._writer = SpooledChunkWriter(self._file, chunk_bytes, self.path.parent, library="maru-fleet recorder")
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

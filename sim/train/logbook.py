@@ -21,6 +21,10 @@ COLUMNS = (
     "eval_success",
     "eval_collision",
     "eval_extra_time",
+    "eval_crossing_success",
+    "eval_crossing_collision",
+    "eval_crossing_extra_time",
+    "prior_loss",
 )
 
 
@@ -48,12 +52,20 @@ def plot_curve(rows: list[dict[str, float]], out: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    x = [r["agent_episodes"] for r in rows]
-    ax1.plot(x, [100 * r["train_success"] for r in rows], lw=1, alpha=0.6, label="training rollouts (stochastic)")
+    trained = [r for r in rows if "train_success" in r]
+    ax1.plot([r["agent_episodes"] for r in trained], [100 * r["train_success"] for r in trained], lw=1, alpha=0.6,
+             label="training rollouts (stochastic)")
     ev = [r for r in rows if "eval_success" in r]
     if ev:
-        ax1.plot([r["agent_episodes"] for r in ev], [100 * r["eval_success"] for r in ev], "o-", label="held-out eval (mode)")
-        ax2.plot([r["agent_episodes"] for r in ev], [r["eval_extra_time"] for r in ev], "o-", color="C1")
+        ax1.plot([r["agent_episodes"] for r in ev], [100 * r["eval_success"] for r in ev], "o-", label="held-out Random (mode)")
+        ax2.plot([r["agent_episodes"] for r in ev], [r["eval_extra_time"] for r in ev], "o-", color="C1", label="Random")
+    cross = [r for r in rows if "eval_crossing_success" in r]
+    if cross:
+        ax1.plot([r["agent_episodes"] for r in cross], [100 * r["eval_crossing_success"] for r in cross], "s-",
+                 label="held-out Crossing (mode)")
+        ax2.plot([r["agent_episodes"] for r in cross], [r["eval_crossing_extra_time"] for r in cross], "s-",
+                 color="C2", label="Crossing")
+        ax2.legend(loc="upper right", fontsize=8)
     ax1.set(xlabel="agent-episodes", ylabel="success (%)", title=title)
     ax1.legend(loc="lower right", fontsize=8)
     ax2.set(xlabel="agent-episodes", ylabel="mean extra time (s)", title="held-out eval")

@@ -42,9 +42,11 @@ def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_D
                 f"--lr {t['ppo']['lr']} --entropy {t['ppo']['entropy_coef']} --minibatch {t['ppo']['minibatch']}",
                 f"--eval-every {t['eval_every']} --eval-episodes {t['eval_episodes']}",
             ]
+            + [f"--log-std-init {t['log_std_init']}"]
+            + (["--convention-prior"] if t.get("prior") else [])
             + (["--domain-randomisation"] if t["domain_randomisation"] else [])
         ),
-        "final_eval": evals[-1] if evals else None,
+        "eval": next((r for r in evals if r["iteration"] == t.get("iterations_done")), evals[-1] if evals else None),
     }
     target.with_suffix(".json").write_text(json.dumps(record, indent=1) + "\n")
     return target

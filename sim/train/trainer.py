@@ -29,6 +29,7 @@ from sim.metrics import summarize
 from sim.train.critic_features import critic_size
 from sim.train.logbook import plot_curve, write_rows
 from sim.train.ppo import PPO, Critic, PPOConfig
+from sim.train.prior import ConventionPrior, convention_observations, imitate
 from sim.train.randomisation import ImperfectActuation, ImperfectObserver
 from sim.train.rollout import PlannerPolicy, RolloutRecorder, SamplingActor, to_batch
 
@@ -38,6 +39,7 @@ EVAL_SEED_OFFSET = 1_000_003  # held-out instances: no training iteration draws 
 CHECKPOINT = "checkpoint.pt"
 LOG_CSV = "log.csv"
 CURVE_PNG = "curve.png"
+BEST_PLANNER = "best.npz"
 
 
 class TrainError(RuntimeError):
@@ -58,6 +60,7 @@ class TrainSettings(BaseModel):
     eval_episodes: int = Field(50, ge=1)
     log_std_init: float = -0.5
     domain_randomisation: bool = False
+    prior: ConventionPrior | None = Field(None, description="fit the actor to a passing convention before PPO")
     ppo: PPOConfig = PPOConfig()
 
     @property
@@ -85,6 +88,8 @@ class Trainer:
         self.rows: list[dict[str, float]] = []
         self.iteration = 0
         self.wall_s = 0.0
+        self.best: dict[str, float] | None = None
+        self.prior_fitted = False
         ckpt = self.out / CHECKPOINT
         if resume:
             if not ckpt.exists():
@@ -104,6 +109,8 @@ class Trainer:
         self.iteration = int(state["iteration"])
         self.wall_s = float(state["wall_s"])
         self.rows = list(state["rows"])
+        self.best = state.get("best")
+        self.prior_fitted = bool(self.rows) and self.rows[0]["iteration"] == 0
 
     def _save(self) -> None:
         tmp = self.out / (CHECKPOINT + ".tmp")
@@ -116,6 +123,7 @@ class Trainer:
                 "iteration": self.iteration,
                 "wall_s": self.wall_s,
                 "rows": self.rows,
+                "best": self.best,
             },
             tmp,
         )
@@ -150,20 +158,54 @@ class Trainer:
                 "wall_s": round(self.wall_s, 1),
             },
         }
-        return self.net.to_planner(trained=self.iteration > 0, metadata=meta)
+        return self.net.to_planner(trained=self.iteration > 0 or self.prior_fitted, metadata=meta)
 
     def evaluate(self, episodes: int | None = None) -> dict[str, float]:
-        """Deterministic Planner on held-out Random instances."""
+        """Deterministic Planner on held-out generated Random and Crossing instances.
+
+        Crossing is where a Planner that has not learned to break symmetry deadlocks, so the best
+        checkpoint is chosen on both; neither set is ever the benchmark files.
+        """
         s = self.settings
-        inst = generate("random", episodes or s.eval_episodes, s.robots, s.kinematics, _seed(s.seed, EVAL_SEED_OFFSET))
-        sim = self._simulator(self.planner(), inst.episodes, _seed(s.seed, EVAL_SEED_OFFSET, 1))
-        result = sim.run(inst, seed=_seed(s.seed, EVAL_SEED_OFFSET, 2))
-        summary = summarize(self.judge, inst.starts, inst.goals, result.state)
-        return {
-            "eval_success": summary.success_rate,
-            "eval_collision": summary.collision_rate,
-            "eval_extra_time": summary.mean_extra_time,
-        }
+        row: dict[str, float] = {}
+        for kind, prefix, stream in (("random", "eval", ()), ("crossing", "eval_crossing", (3,))):
+            base = (s.seed, EVAL_SEED_OFFSET, *stream)
+            inst = generate(kind, episodes or s.eval_episodes, s.robots, s.kinematics, _seed(*base))
+            sim = self._simulator(self.planner(), inst.episodes, _seed(*base, 1))
+            result = sim.run(inst, seed=_seed(*base, 2))
+            summary = summarize(self.judge, inst.starts, inst.goals, result.state)
+            row[f"{prefix}_success"] = summary.success_rate
+            row[f"{prefix}_collision"] = summary.collision_rate
+            row[f"{prefix}_extra_time"] = summary.mean_extra_time
+        return row
+
+    def _keep_if_best(self, row: dict[str, float]) -> None:
+        """Save the Planner as best.npz when its held-out score beats every earlier evaluation.
+
+        Score: mean success over Random and Crossing, ties broken by lower mean extra time (as the
+        published training kept its best checkpoint by evaluation success).
+        """
+        score = (row["eval_success"] + row["eval_crossing_success"]) / 2
+        extra = (row["eval_extra_time"] + row["eval_crossing_extra_time"]) / 2
+        best = self.best
+        if best is None or (score, -extra) > (best["score"], -best["extra_time"]):
+            self.best = {"iteration": self.iteration, "score": score, "extra_time": extra}
+            self.planner().save(self.out / BEST_PLANNER)
+
+    def start_from_prior(self) -> dict[str, float]:
+        """Fit the actor to the convention on Random observations; row 0 of the log, evaluated."""
+        s = self.settings
+        assert s.prior is not None
+        t0 = time.perf_counter()
+        obs = convention_observations(s.prior, s.kinematics, s.robots, self.judge, self.radius, _seed(s.seed, 0, 7))
+        loss = imitate(self.net, obs, s.prior, torch.Generator().manual_seed(_seed(s.seed, 0, 8)))
+        self.prior_fitted = True
+        row: dict[str, float] = {"iteration": 0, "agent_episodes": 0, "prior_loss": loss, "decisions": len(obs)}
+        row.update(self.evaluate())
+        self._keep_if_best(row)
+        self.wall_s += time.perf_counter() - t0
+        row["wall_s"] = round(self.wall_s, 2)
+        return row
 
     def iterate(self) -> dict[str, float]:
         """One rollout on fresh Random instances and one PPO update."""
@@ -196,14 +238,26 @@ class Trainer:
             t1 = time.perf_counter()
             row.update(self.evaluate())
             self.wall_s += time.perf_counter() - t1
+            self._keep_if_best(row)
         row["wall_s"] = round(self.wall_s, 2)
         return row
 
     def run(self, on_iteration: Callable[[dict[str, float]], None] | None = None) -> Path:
-        """Train to `iterations`, checkpointing every iteration; returns the planner file."""
+        """Train to `iterations`, checkpointing every iteration; returns the final planner file.
+
+        The best evaluated Planner so far is in best.npz (see ``best_planner_path``).
+        """
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "settings.json").write_text(json.dumps(self.settings.model_dump(), indent=1) + "\n")
         title = f"{self.settings.kinematics} N={self.settings.robots}"
+        if self.settings.prior is not None and self.iteration == 0 and not self.rows:
+            row = self.start_from_prior()
+            self.rows.append(row)
+            self._save()
+            log.info("%s: actor fitted to the convention (loss %.4g); eval %s", title, row["prior_loss"],
+                     ", ".join(f"{k} {v:.3g}" for k, v in row.items() if k.startswith("eval")))
+            if on_iteration is not None:
+                on_iteration(row)
         while self.iteration < self.settings.iterations:
             row = self.iterate()
             self.rows.append(row)
@@ -216,3 +270,8 @@ class Trainer:
                 on_iteration(row)
         plot_curve(self.rows, self.out / CURVE_PNG, title)
         return self.planner().save(self.out / planner_filename(self.settings.kinematics, self.settings.robots))
+
+    def best_planner_path(self) -> Path | None:
+        """best.npz of this run, or None before the first evaluation."""
+        path = self.out / BEST_PLANNER
+        return path if self.best is not None and path.exists() else None

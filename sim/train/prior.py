@@ -1,0 +1,99 @@
+"""A passing convention as the Planner's starting point: imitate it, then let PPO improve on it.
+
+PPO from a random actor leaves the Planner without a convention on symmetric encounters: every
+agent picks its own side and Crossing deadlocks. The convention "pass every close neighbour ahead
+of you counter-clockwise, ignore the rest" is one line of geometry, and the WNumMPC Controller
+already turns it into decisive passing (N = 9 Crossing: 97% with it, 90% for Vanilla MPC). The
+actor is first fitted to it by regression on observations from Random episodes, so PPO starts
+from a Planner that breaks symmetry and learns, on Random instances only, when to deviate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from maru_fleet.navigation.navigator import make_navigator
+from maru_fleet.navigation.planner import NEIGHBOUR_FEATURES, SELF_FEATURES, actions_to_plan
+from maru_fleet.navigation.planner_net import PlannerNet
+from sim.batch import BatchSimulator, StepRecord
+from sim.instances import generate
+from sim.judge import JudgeSettings
+
+_GAP = 5  # neighbour feature: centre distance minus both radii
+_AHEAD = 0  # neighbour feature: relative x in the goal-aligned frame
+
+
+class ConventionPrior(BaseModel):
+    """The convention and how the actor is fitted to it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    target: float = Field(0.3, gt=-1.0, lt=1.0, description="target winding number for every engaged neighbour")
+    engage_gap: float = Field(0.8, gt=0.0, description="neighbours closer than this (surface gap) are engaged")
+    behind: float = Field(0.1, ge=0.0, description="engage neighbours up to this far behind the ego")
+    episodes: int = Field(64, ge=1, description="Random episodes whose observations the actor is fitted on")
+    steps: int = Field(400, ge=1, description="Adam steps of the fit")
+    lr: float = Field(1e-3, gt=0.0)
+    squash: float = Field(0.9, gt=0.0, lt=1.0, description="regression targets are atanh of actions clipped to +-this")
+
+
+def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
+    """(B, 2M) Planner actions in [-1, 1] of the convention: targets, then 2 alpha - 1."""
+    b = obs.shape[0]
+    m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
+    feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES)
+    engaged = (feat[..., _GAP] < prior.engage_gap) & (feat[..., _AHEAD] > -prior.behind)
+    return np.concatenate([np.full((b, m), prior.target), np.where(engaged, 1.0, -1.0)], axis=1)
+
+
+class ConventionPlanner:
+    """The convention as a PlanSource, so the batch simulator can run it like a trained Planner."""
+
+    trained = True
+
+    def __init__(self, prior: ConventionPrior) -> None:
+        self.prior = prior
+        self.metadata = {"convention": prior.model_dump()}
+
+    def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return actions_to_plan(convention_actions(obs, self.prior))
+
+
+def convention_observations(
+    prior: ConventionPrior, kinematics: str, robots: int, judge: JudgeSettings, planning_radius: float, seed: int
+) -> np.ndarray:
+    """Planner observations met while the convention drives Random episodes (the training distribution)."""
+    inst = generate("random", prior.episodes, robots, kinematics, seed)
+    navigator = make_navigator(
+        "wnum", kinematics, robots, planner=ConventionPlanner(prior),
+        goal_tolerance=judge.goal_threshold, dt=judge.dt,
+    )
+    seen: list[np.ndarray] = []
+
+    def collect(record: StepRecord) -> None:
+        decision = record.decision
+        seen.append(decision.obs[decision.replanned])  # type: ignore[attr-defined]
+
+    sim = BatchSimulator(navigator, kinematics, judge, planning_radius=planning_radius, hooks=[collect])
+    sim.run(inst, seed=seed)
+    return np.concatenate(seen).astype(np.float32)
+
+
+def imitate(net: PlannerNet, obs: np.ndarray, prior: ConventionPrior, generator: torch.Generator) -> float:
+    """Fit the actor's mean to the convention (MSE before the tanh); returns the final loss."""
+    x = torch.from_numpy(obs)
+    clipped = np.clip(convention_actions(obs, prior), -prior.squash, prior.squash)
+    y = torch.from_numpy(np.arctanh(clipped).astype(np.float32))
+    optimiser = torch.optim.Adam(net.mlp.parameters(), lr=prior.lr)
+    batch = min(1024, len(x))
+    loss = torch.zeros(())
+    for _ in range(prior.steps):
+        idx = torch.randint(len(x), (batch,), generator=generator)
+        loss = torch.nn.functional.mse_loss(net(x[idx]), y[idx])
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    with torch.no_grad():
+        return float(torch.nn.functional.mse_loss(net(x), y))

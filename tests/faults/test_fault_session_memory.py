@@ -1,0 +1,184 @@
+"""Issue 8: the `maru session` process keeps its size through repeated bursts of refused payloads.
+
+The process under test hosts what `maru session` hosts besides its children: the fleet's router
+(`Fleet`, not started), the recorder on its own Zenoh session, a session runner and the method
+watch. The test feeds it fleet snapshots and reports as the pose server and driver would, primes
+it with every refused kind on every topic, then sends bursts as `benchmarks/soak.py` does (200
+payloads on one topic, a quarter of them 1.2 MB), each from a new stranger's session with Zenoh's
+default shared memory on (a restarted process is a new sender too), and reads its RSS between
+bursts. Before the fix the recorder copied every oversized payload through an unbounded queue and
+every new sender's 16 MiB shared-memory pool stayed mapped: the soak's session grew 101 MB in 8
+minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bus_helpers import sample_messages
+from fault_helpers import record, sim_fault_lab
+from maru_fleet.bus import Bus, BusConfig
+from maru_fleet.keys import Keys
+from maru_fleet.messages import Clock, EStop, FleetSnapshot, Goal, Plan, RobotState, RobotStatus, WheelCommand
+
+pytestmark = pytest.mark.timeout(120)
+
+ROOT = Path(__file__).resolve().parents[2]
+BURSTS = 4
+BURST_SIZE = 200
+PACE_S = 0.005  # between the payloads of a burst, as in the soak
+GROWTH_LIMIT_MB = 8.0  # after priming; the soak allows 20 over an hour, the issue "a few"
+KINDS = ("malformed", "invalid", "version", "oversized")
+OVERSIZED = b"[" + b"0," * 600_000 + b"0]"
+
+SESSION_PROCESS = r"""
+import json, signal, sys, threading
+from pathlib import Path
+from deploy.fleet_stack import Fleet
+from deploy.session_view import MethodWatch
+from maru_fleet.bus import BusConfig
+from maru_fleet.config import LabConfig
+from maru_fleet.recording.recorder import Recorder
+from maru_fleet.session.runner import SessionRunner
+
+lab, run_dir = LabConfig.model_validate_json(Path(sys.argv[1]).read_text()), Path(sys.argv[2])
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+fleet = Fleet(lab, run_dir)
+recorder_bus = BusConfig(prefix=lab.prefix, connect=(fleet.endpoint,), listen=("tcp/127.0.0.1:0",))
+with Recorder(run_dir / "session.mcap", recorder_bus) as recorder:
+    runner = SessionRunner(fleet.bus, lab.robot_ids, stop=stop)
+    MethodWatch(fleet.bus)
+    print("ready", flush=True)
+    stop.wait()
+    fleet.close()
+refused = {}
+for (_key, reason), n in recorder.dropped.items():
+    refused[reason] = refused.get(reason, 0) + n
+print(json.dumps({"recorded": sum(recorder.counts.values()), "refused": refused}), flush=True)
+"""
+
+
+def rss_mb(pid: int) -> float:
+    status = Path(f"/proc/{pid}/status").read_text()
+    return int(status.split("VmRSS:")[1].split()[0]) / 1024
+
+
+def refused_payloads(model: object) -> dict[str, bytes]:
+    newer = json.loads(model.model_dump_json())
+    newer["v"] = model.SCHEMA_VERSION + 1
+    return {
+        "malformed": b'\xff\xfd{"v": 1, "robot_id": ',
+        "invalid": b'{"v": 1, "unexpected": [1, 2, 3]}',
+        "version": json.dumps(newer).encode(),
+        "oversized": OVERSIZED,
+    }
+
+
+class Stranger:
+    """A new Zenoh session on the router, with Zenoh's default shared memory, putting raw payloads."""
+
+    def __init__(self, prefix: str, endpoint: str) -> None:
+        config = BusConfig(prefix=prefix, connect=(endpoint,)).to_zenoh()
+        config.insert_json5("transport/shared_memory/enabled", "true")
+        self.session = zenoh.open(config)
+
+    def put(self, key: str, data: bytes) -> None:
+        self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class FleetTraffic:
+    """Snapshots at 10 Hz and one report per robot, as the pose server and driver send them."""
+
+    def __init__(self, bus: Bus, robot_ids: list[int]) -> None:
+        self.bus, self.robot_ids = bus, robot_ids
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        seq = 0
+        status = sample_messages()[RobotStatus]
+        while not self._stop.wait(0.1):
+            robots = [RobotState(robot_id=r, x=0.01 * seq, y=float(r), vx=0.1, vy=0.0, heading=0.0, radius=0.15, age=0.0)
+                      for r in self.robot_ids]
+            self.bus.publish(self.bus.keys.fleet_states, FleetSnapshot(t=0.1 * seq, seq=seq, robots=robots), block=False)
+            for r in self.robot_ids:
+                self.bus.publish(self.bus.keys.status(r), status.model_copy(update={"robot_id": r, "t": 0.1 * seq}), block=False)
+            seq += 1
+
+    def __enter__(self) -> FleetTraffic:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+def fleet_topics(keys: Keys, robot_ids: list[int]) -> dict[str, object]:
+    """The fleet's topics and a valid message of each one's type."""
+    samples = sample_messages()
+    table: dict[str, object] = {keys.fleet_states: samples[FleetSnapshot], keys.estop: samples[EStop], keys.clock: samples[Clock]}
+    for rid in robot_ids:
+        table.update({keys.status(rid): samples[RobotStatus], keys.wheels(rid): samples[WheelCommand],
+                      keys.goal(rid): samples[Goal], keys.plan(rid): samples[Plan]})
+    return table
+
+
+def test_session_process_memory_stays_flat_through_repeated_garbage_bursts(tmp_path: Path) -> None:
+    lab = sim_fault_lab(3, prefix="memory")
+    lab_file = tmp_path / "lab.json"
+    lab_file.write_text(lab.model_dump_json())
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SESSION_PROCESS, str(lab_file), str(tmp_path / "run")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    payloads = {key: refused_payloads(model) for key, model in fleet_topics(Keys(lab.prefix), lab.robot_ids).items()}
+    rng = random.Random(8)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready", "the session process did not start"
+        with Bus(BusConfig(prefix=lab.prefix, connect=(lab.router,))) as bus, FleetTraffic(bus, lab.robot_ids):
+            priming = Stranger(lab.prefix, lab.router)
+            for _ in range(2):  # every kind on every topic, paced: the receive paths reach their size
+                for key, kinds in payloads.items():
+                    for data in kinds.values():
+                        priming.put(key, data)
+                    time.sleep(0.02)
+            priming.close()
+            time.sleep(1.0)
+            baseline = rss_mb(proc.pid)
+            after = []
+            for _ in range(BURSTS):
+                stranger, key = Stranger(lab.prefix, lab.router), rng.choice(sorted(payloads))
+                for _ in range(BURST_SIZE):
+                    stranger.put(key, payloads[key][rng.choice(KINDS)])
+                    time.sleep(PACE_S)
+                stranger.close()
+                time.sleep(0.5)
+                assert proc.poll() is None, "the session process died under the burst"
+                after.append(rss_mb(proc.pid))
+        proc.terminate()
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    growth = max(after) - baseline
+    record("session process, garbage bursts", f"RSS growth over {BURSTS} bursts (MB)",
+           f"{growth:.1f} (baseline {baseline:.0f}, samples {' '.join(f'{mb:.0f}' for mb in after)})")
+    assert growth < GROWTH_LIMIT_MB, f"RSS {baseline:.1f} MB after priming, then {after} MB after each burst"
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["refused"].get("oversized", 0) > 0, "the recorder never saw an oversized payload"
+    assert summary["recorded"] > 0
