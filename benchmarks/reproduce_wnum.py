@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from maru_fleet.navigation.navigator import make_navigator  # noqa: E402
 from maru_fleet.navigation.planner import Planner, load_planner, planner_filename  # noqa: E402
-from maru_fleet.navigation.presets import default_weights  # noqa: E402
+from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E402
 from sim.batch import BatchSimulator  # noqa: E402
 from sim.imperfections import ImperfectionConfig  # noqa: E402
 from sim.instances import load, shared_benchmarks  # noqa: E402
@@ -69,6 +69,7 @@ def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes:
     inst = load(path)
     inst = inst.head(episodes) if episodes else inst
     nav = make_navigator(method, kinematics, inst.robots, planner=planner,
+                         weights=default_weights(method, kinematics, inst.robots, name=PUBLISHED),
                          goal_tolerance=judge.goal_threshold, dt=judge.dt)
     observer = None
     if imperfect:
@@ -112,7 +113,8 @@ def main() -> int:
         res: dict[str, dict] = {}
         for method in args.methods:
             planner = None
-            digest = hashlib.sha1(json.dumps(default_weights(method, kin, n).model_dump(), sort_keys=True).encode())
+            weights = default_weights(method, kin, n, name=PUBLISHED)  # the paper's baselines
+            digest = hashlib.sha1(json.dumps(weights.model_dump(), sort_keys=True).encode())
             if method == "wnum":
                 planner = (Planner.load(args.planner_dir / planner_filename(kin, n)) if args.planner_dir
                            else load_planner(kin, n))

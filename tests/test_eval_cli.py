@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from weights_helpers import published_weights_file
 
 from maru_fleet.navigation.planner import PLANNERS_DIR, planner_filename
 
@@ -108,12 +108,11 @@ def test_wnum_loads_the_shipped_planner_by_default(tmp_path: Path) -> None:
 
 @pytest.fixture()
 def tuned_weights(tmp_path: Path) -> Path:
-    """A copy of the shipped weights with one extra named configuration for vanilla N = 3."""
+    """The published weights with one extra named configuration for vanilla N = 3."""
     from maru_fleet.navigation import presets
     from maru_fleet.navigation.controller import CostWeights
 
-    path = tmp_path / "weights.json"
-    shutil.copy(presets.WEIGHTS_PATH, path)
+    path = published_weights_file(tmp_path / "weights.json")
     presets.set_weights("vanilla", "holonomic", 3, CostWeights(goal=0.2, obstacle=55.0), name="timid",
                         source="tuned: test, very cautious", path=path)
     return path

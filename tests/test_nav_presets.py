@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-import shutil
 import threading
 from pathlib import Path
 
 import pytest
+from weights_helpers import published_weights_file
 
 from maru_fleet.agent import AgentError, AgentSettings, build_core
 from maru_fleet.config import LabConfig
@@ -23,9 +23,7 @@ SETTINGS = [
 
 @pytest.fixture()
 def weights_file(tmp_path: Path) -> Path:
-    path = tmp_path / "weights.json"
-    shutil.copy(presets.WEIGHTS_PATH, path)
-    return path
+    return published_weights_file(tmp_path / "weights.json")
 
 
 def test_shipped_file_has_published_weights_for_every_setting() -> None:
@@ -68,7 +66,7 @@ def test_make_default_moves_the_default_and_replacing_keeps_it(weights_file: Pat
                         source="tuned: b", path=weights_file)
     entry = presets.weight_entry("vanilla", "holonomic", 5, weights_file)
     assert (entry.name, entry.goal, entry.source) == ("mine", 3.0, "tuned: b")
-    assert len(presets.load_entries(weights_file)) == len(presets.load_entries()) + 1
+    assert len(presets.load_entries(weights_file)) == len(SETTINGS) + 1
 
 
 def test_first_entry_of_a_new_file_is_its_default(tmp_path: Path) -> None:

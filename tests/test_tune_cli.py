@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from weights_helpers import published_weights_file
 
 from maru_fleet.navigation import presets
 
@@ -20,9 +20,7 @@ def _maru(*args: str) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture()
 def weights_file(tmp_path: Path) -> Path:
-    path = tmp_path / "weights.json"
-    shutil.copy(presets.WEIGHTS_PATH, path)
-    return path
+    return published_weights_file(tmp_path / "weights.json")
 
 
 def test_save_round_trip_through_eval(tmp_path: Path, weights_file: Path) -> None:
@@ -67,4 +65,4 @@ def test_refused_before_any_trial(weights_file: Path, args: tuple[str, ...], fra
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("maru tune: ") and fragment in proc.stderr
     assert "tuning vanilla" not in proc.stderr  # no study was started
-    assert weights_file.read_bytes() == presets.WEIGHTS_PATH.read_bytes()
+    assert weights_file.read_bytes() == published_weights_file(weights_file.with_name("fresh.json")).read_bytes()
