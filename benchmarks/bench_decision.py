@@ -1,9 +1,10 @@
 """Decision latency of ONE agent step (B = 1), vectorised Navigator vs a per-candidate loop.
 
-Prints median and p99 over a few thousand calls for vanilla, tmpc and wnum (untrained planner:
-the cost is the same as a trained one) at N = 9 holonomic and N = 7 diff-drive, and the same
-costs written as a straightforward Python loop over candidates (the baseline, kept only here),
-with the ratio. Target: under 0.5 ms median. The published implementation takes about 8-11 ms.
+Prints median (wall, and the CPU time of the calling thread, which waiting for a shared core
+does not inflate), p99 and min over a few thousand calls for vanilla, tmpc and wnum (untrained
+planner: the cost is the same as a trained one) at N = 9 holonomic and N = 7 diff-drive, and
+the same costs written as a straightforward Python loop over candidates (the baseline, kept
+only here), with the ratio. Target: under 0.5 ms median. The published implementation takes about 8-11 ms.
 
     python3 benchmarks/bench_decision.py [--calls 3000]
 """
@@ -106,15 +107,20 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
     return int(np.argmin(total)), world
 
 
-def measure(fn: Callable[[int], object], calls: int) -> np.ndarray:
+def measure(fn: Callable[[int], object], calls: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and CPU (this thread's) milliseconds per call: on a shared machine the wall time
+    also counts the waits for a core, the CPU time only what the call itself needed."""
     for i in range(min(50, calls)):
         fn(i)
-    times = np.empty(calls)
+    wall = np.empty(calls)
+    cpu = np.empty(calls)
     for i in range(calls):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         fn(i)
-        times[i] = time.perf_counter() - t0
-    return times * 1e3
+        wall[i] = time.perf_counter() - t0
+        cpu[i] = time.thread_time() - c0
+    return wall * 1e3, cpu * 1e3
 
 
 def main() -> None:
@@ -126,15 +132,15 @@ def main() -> None:
     load = os.getloadavg()[0]
     print(f"decision latency, B = 1, one core; {args.calls} calls (loop baseline {args.loop_calls});"
           f" load average {load:.1f} on {os.cpu_count()} cores (timings inflate under load)")
-    print(f"{'setting':<16}{'method':<9}{'median ms':>10}{'p99 ms':>9}{'min ms':>8}{'loop med ms':>13}"
-          f"{'ratio':>8}{'same choice':>13}")
+    print(f"{'setting':<16}{'method':<9}{'median ms':>10}{'cpu med':>9}{'p99 ms':>9}{'min ms':>8}"
+          f"{'loop med ms':>13}{'ratio':>8}{'same choice':>13}")
     for kinematics, n, circle, radius, table in SETTINGS:
         model = robot_model(kinematics)
         states = scenes(kinematics, n, circle, radius, 64)
         for method in METHODS:
             nav = make_navigator(method, kinematics, n, allow_untrained=True, table=table)
             nav.reset(1, np.random.default_rng(0))
-            fast = measure(lambda i: nav.step(*states[i % len(states)]), args.calls)
+            fast, fast_cpu = measure(lambda i: nav.step(*states[i % len(states)]), args.calls)
             agree = 0
             check = make_navigator(method, kinematics, n, allow_untrained=True, table=table)
             decisions = []
@@ -156,11 +162,11 @@ def main() -> None:
             for ego, nb, tgt, alp, chosen in decisions:
                 best, world = loop_decision(model, method, nav, ego, nb, tgt, alp)
                 agree += bool(np.allclose(world[best], chosen))
-            slow = measure(loop_call, args.loop_calls)
+            slow, _ = measure(loop_call, args.loop_calls)
             label = f"{kinematics} N={n}"
             name = nav.label.replace(" (UNTRAINED planner)", "*")
-            print(f"{label:<16}{name:<9}{np.median(fast):>10.3f}{np.percentile(fast, 99):>9.3f}"
-                  f"{fast.min():>8.3f}"
+            print(f"{label:<16}{name:<9}{np.median(fast):>10.3f}{np.median(fast_cpu):>9.3f}"
+                  f"{np.percentile(fast, 99):>9.3f}{fast.min():>8.3f}"
                   f"{np.median(slow):>13.2f}{np.median(slow) / np.median(fast):>8.1f}"
                   f"{agree:>9}/{len(decisions)}")
     print("* wnum with an UNTRAINED planner (random weights): same cost as a trained one.")

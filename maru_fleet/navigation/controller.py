@@ -98,7 +98,7 @@ class Controller:
         ego_pos = costs.as_complex(ego.pos)
 
         goal = costs.goal_cost(traj, costs.as_complex(ego.goal), ego_pos, self._freeze_goal)
-        goal = _shifted(goal, self._goal_w)
+        goal = costs.shift_to_best(goal, self._goal_w)
         nb_weights = costs.neighbour_weights(nb.valid)
         winds = self.mode != "vanilla" and self._wind_w > 0.0 and np.count_nonzero(nb.valid) > 0
         density, w = costs.interactions(
@@ -111,7 +111,7 @@ class Controller:
         if self.table is not None and self.weights.boundary > 0.0:
             density += self.weights.boundary * costs.boundary_density(traj, self.table)
         density *= density
-        obstacle = _shifted(density, self._obs_w)
+        obstacle = costs.shift_to_best(density, self._obs_w)
 
         total = goal + obstacle
         if w is None:
@@ -126,7 +126,7 @@ class Controller:
                 if targets is None or alphas is None:
                     raise ValueError("wnum mode needs targets and alphas from a planner")
                 raw = costs.winding_cost(w, targets, alphas, nb.valid, nb_weights)
-                winding = _shifted(raw, self._wind_w)
+                winding = costs.shift_to_best(raw, self._wind_w)
             total += winding
         best = total.argmin(axis=-1)
         return Evaluation(total, goal, obstacle, winding, best, self._rollout.chosen(ego, best))
@@ -141,9 +141,3 @@ class Controller:
         """Best control (B, 2) per ego: world-frame (ux, uy) holonomic, (v, psi) diff-drive."""
         return self.evaluate(ego, nb, targets, alphas).controls
 
-
-def _shifted(cost: np.ndarray, weight: float) -> np.ndarray:
-    """``weight * shift_to_best(cost)``, in place: ``cost`` is a fresh array of the solve."""
-    cost -= np.minimum.reduce(cost, axis=-1, keepdims=True)
-    cost *= weight
-    return cost

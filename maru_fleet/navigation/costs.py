@@ -19,8 +19,8 @@ from functools import lru_cache
 import numpy as np
 
 from maru_fleet.navigation import interaction_kernel as kernel
-from maru_fleet.navigation.scratch import SMALL_BATCH, cached
 from maru_fleet.navigation.interaction_kernel import SIGMA_AHEAD, SIGMA_BEHIND, SIGMA_SIDE  # noqa: F401
+from maru_fleet.navigation.scratch import SMALL_BATCH, cached
 
 GOAL_SCALE = 4.0  # the published code's factor on the summed goal distance
 WALL_DIVISOR = 4.0  # see boundary_density
@@ -33,14 +33,19 @@ def as_complex(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
 
 
-def shift_to_best(cost: np.ndarray) -> np.ndarray:
-    """Cost shifted so that each ego's best candidate scores 0 (argmin-neutral)."""
-    return cost - cost.min(axis=-1, keepdims=True)
+def shift_to_best(cost: np.ndarray, weight: float = 1.0) -> np.ndarray:
+    """``weight`` x the cost shifted so that each ego's best candidate scores 0 (argmin-neutral).
+
+    In place: ``cost`` (B, C) is overwritten and returned, one allocation fewer per term.
+    """
+    cost -= np.minimum.reduce(cost, axis=-1, keepdims=True)
+    cost *= weight
+    return cost
 
 
 def neighbour_weights(valid: np.ndarray) -> np.ndarray:
     """(B, M) weights 1 / n_valid for valid neighbours, 0 for padding."""
-    return valid / np.maximum(np.count_nonzero(valid, axis=-1, keepdims=True), 1)
+    return valid / np.maximum(np.add.reduce(valid, axis=-1, dtype=np.intp, keepdims=True), 1)
 
 
 def neighbour_frames(nb_vel: np.ndarray) -> np.ndarray:
@@ -50,7 +55,10 @@ def neighbour_frames(nb_vel: np.ndarray) -> np.ndarray:
     """
     speed = np.abs(nb_vel)
     moving = speed > 0.0
-    return np.where(moving, np.conj(nb_vel) / np.where(moving, speed, 1.0), 1.0 + 0.0j)
+    frames = np.conjugate(nb_vel)
+    np.divide(frames, speed, out=frames, where=moving)
+    frames[~moving] = 1.0
+    return frames
 
 
 def goal_cost(traj: np.ndarray, goal: np.ndarray, start: np.ndarray, freeze: bool = True) -> np.ndarray:
@@ -66,31 +74,38 @@ def goal_cost(traj: np.ndarray, goal: np.ndarray, start: np.ndarray, freeze: boo
     work = cached(_GoalWork, b, h, c) if b <= SMALL_BATCH else _GoalWork(b, h, c)
     np.subtract(traj, goal[:, None, None], out=work.offsets)
     rollout = np.abs(work.offsets, out=work.rollout)
-    total = np.add.reduce(rollout, axis=1)
     if not freeze:
-        return GOAL_SCALE * total
+        return GOAL_SCALE * np.add.reduce(rollout, axis=1)
     work.now[...] = np.abs(start - goal)[:, None]
-    growing = np.logical_and.reduce(np.greater(rollout, work.before, out=work.rising), axis=1)
+    # frozen unless the distance only grows, i.e. unless it never fails to grow
+    frozen = np.logical_or.reduce(np.less_equal(rollout, work.before, out=work.not_rising), axis=1)
     closest = np.minimum.reduce(rollout, axis=1)
     # step k comes after the (first) closest approach iff that approach is at an earlier step
     after = np.greater(work.later_steps, rollout.argmin(axis=1)[:, None], out=work.after)
     excess = np.subtract(work.later, closest[:, None], out=work.excess)
     excess *= after
-    return GOAL_SCALE * np.where(growing, total, total - np.add.reduce(excess, axis=1))
+    # both sums in one reduction: the excess plane starts with a zero row, 0 + e = e
+    total, excess_sum = np.add.reduce(work.summed, axis=2)
+    np.subtract(total, excess_sum, out=total, where=frozen)
+    total *= GOAL_SCALE
+    return total
 
 
 class _GoalWork:
-    """Scratch of ``goal_cost``: distances (B, H + 1, C) with the current one in row 0."""
+    """Scratch of ``goal_cost``: distances (B, H + 1, C) with the current one in row 0, and the
+    excess over the closest approach (B, H, C) after a zero row, side by side."""
 
     def __init__(self, b: int, h: int, c: int) -> None:
         self.offsets = np.empty((b, h, c), dtype=np.complex128)
-        dist = np.empty((b, h + 1, c))
+        planes = np.zeros((2, b, h + 1, c))
+        dist = planes[0]
         self.now, self.before, self.rollout = dist[:, 0], dist[:, :-1], dist[:, 1:]
         self.later = self.rollout[:, 1:]
+        self.excess = planes[1, :, 2:]
+        self.summed = planes[:, :, 1:]  # (2, B, H, C): distances; zero, then the excess
         self.later_steps = np.arange(1, h)[:, None]
-        self.rising = np.empty((b, h, c), dtype=bool)
+        self.not_rising = np.empty((b, h, c), dtype=bool)
         self.after = np.empty((b, h - 1, c), dtype=bool)
-        self.excess = np.empty((b, h - 1, c))
 
 
 def interactions(
@@ -154,39 +169,45 @@ def boundary_density(
 
     Negligible inside the table, exploding once outside (m < 0). The published code divides
     each step's term by 4 (its prediction feature count, where a horizon length was meant);
-    kept so the published weights mean the same. The margins come from two broadcast
-    subtractions, coordinate - wall (the negated margin at the upper walls, whose sign the
-    factor -2 / +2 takes back).
+    kept so the published weights mean the same.
+
+    Computed as (|o| o) / (sigma^2 / 2) with o = -m, which rounds exactly as the formula does
+    (negation and halving are exact): o comes from two complex subtractions, the lower-left
+    corner minus the positions and the positions minus the upper-right one, and the terms are
+    laid out per wall in table order (xmin, xmax, ymin, ymax), the order the sum runs in.
     """
     b, h, c = traj.shape
     work = cached(_WallWork, b, h, c) if b <= SMALL_BATCH else _WallWork(b, h, c)
-    x_walls, y_walls = _walls(table)
-    np.subtract(traj.real, x_walls, out=work.offsets[:2])
-    np.subtract(traj.imag, y_walls, out=work.offsets[2:])
-    exponent = np.multiply(_WALL_FACTORS, work.offsets, out=work.exponent)
-    exponent *= np.abs(work.offsets, out=work.offsets)
-    exponent /= sigma**2
+    low, high = _corners(table)
+    np.subtract(low, traj, out=work.corners[0])
+    np.subtract(traj, high, out=work.corners[1])
+    exponent = np.abs(work.offsets, out=work.exponent)
+    exponent *= work.offsets
+    exponent /= sigma**2 / 2.0
     np.minimum(exponent, work.cap, out=exponent)
-    return np.exp(exponent, out=exponent).sum(axis=(0, 2)) / WALL_DIVISOR
-
-
-_WALL_FACTORS = np.array([-2.0, 2.0, -2.0, 2.0])[:, None, None, None]  # xmin, xmax, ymin, ymax
+    np.exp(work.exponent_by_wall, out=work.terms_by_wall)
+    return work.terms.sum(axis=(0, 2)) / WALL_DIVISOR
 
 
 class _WallWork:
-    """Scratch of ``boundary_density``: (4, B, H, C) per wall, in the order of ``table``."""
+    """Scratch of ``boundary_density``: per wall offsets as x, y pairs, terms (4, B, H, C)."""
 
     def __init__(self, b: int, h: int, c: int) -> None:
-        self.offsets = np.empty((4, b, h, c))
-        self.exponent = np.empty((4, b, h, c))
-        self.cap = np.full((4, b, h, c), _MAX_WALL_EXPONENT)
+        self.corners = np.empty((2, b, h, c), dtype=np.complex128)  # -m: lower walls, upper walls
+        self.offsets = self.corners.view(np.float64).reshape(2, b, h, c, 2)
+        self.exponent = np.empty((2, b, h, c, 2))
+        self.cap = np.full((2, b, h, c, 2), _MAX_WALL_EXPONENT)
+        # (axis, side, B, H, C): wall 2 axis + side, i.e. xmin, xmax, ymin, ymax
+        self.exponent_by_wall = self.exponent.transpose(4, 0, 1, 2, 3)
+        self.terms = np.empty((4, b, h, c))
+        self.terms_by_wall = self.terms.reshape(2, 2, b, h, c)
 
 
 @lru_cache(maxsize=8)
-def _walls(table: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """(xmin, xmax) and (ymin, ymax), each (2, 1, 1, 1) against (B, H, C) coordinates."""
+def _corners(table: tuple[float, float, float, float]) -> tuple[complex, complex]:
+    """The table's lower-left and upper-right corners as complex numbers."""
     xmin, xmax, ymin, ymax = table
-    return np.array([xmin, xmax])[:, None, None, None], np.array([ymin, ymax])[:, None, None, None]
+    return complex(xmin, ymin), complex(xmax, ymax)
 
 
 def winding_cost(

@@ -27,8 +27,10 @@ MAX_GAUSS_EXPONENT = 60.0
 
 
 def _points(z: np.ndarray) -> np.ndarray:
-    """(...) complex as (..., 2) float (x, y)."""
-    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
+    """(...) complex as (..., 2) float (x, y): a view whenever the last axis is contiguous."""
+    if z.ndim == 0 or z.strides[-1] != z.itemsize:
+        z = np.ascontiguousarray(z)
+    return z.view(np.float64).reshape(z.shape + (2,))
 
 
 class Offsets:
@@ -108,8 +110,9 @@ class Chunk:
         self._upper_from, self._agree = self._upper[:, :-1], self._left[:, :-1]
         self._leaves = self._upper_from.view(np.int8)
         self._enters = self._upper[:, 1:].view(np.int8)
+        self._agree_int = self._agree.view(np.int8)
         self._turns = np.empty((k, h, m, c), dtype=np.int8)
-        self._turn_sum = np.empty((k, m, c), dtype=np.int16)
+        self._turn_sum = np.empty((k, m, c), dtype=np.int8 if h < 128 else np.int16)  # |n| <= H
         self._s_end, self._a_end = s[:, -1], a[:, -1]
         self._s_now, self._a_now = s[:, 0, :, :1], a[:, 0, :, :1]
         self._theta = np.empty((k, m, c), dtype=np.float32)
@@ -141,10 +144,10 @@ class Chunk:
         np.greater_equal(self._work0, self._work1, out=self._agree)  # cross >= 0
         np.equal(self._agree, self._upper_from, out=self._agree)  # the sense matches the side left
         np.subtract(self._leaves, self._enters, out=self._turns)
-        self._turns *= self._agree
+        self._turns *= self._agree_int
         theta = np.arctan2(self._s_end, self._a_end, out=self._theta)
         theta -= np.arctan2(self._s_now, self._a_now, out=self._theta_now)
-        np.add.reduce(self._turns, axis=1, dtype=np.int16, out=self._turn_sum)
+        np.add.reduce(self._turns, axis=1, dtype=self._turn_sum.dtype, out=self._turn_sum)
         np.multiply(2.0 * np.pi, self._turn_sum, out=out)
         return np.add(theta, out, out=out)
 

@@ -143,23 +143,27 @@ class HolonomicRollout:
         return self.commands[None, :] * np.exp(1j * ego.heading)[:, None]
 
     def positions(self, ego: EgoBatch) -> np.ndarray:
-        """Predicted positions (B, H, C) as complex x + iy after steps 1..H."""
+        """Predicted positions (B, H, C) as complex x + iy after steps 1..H.
+
+        A view of a step-major array (contiguous for one ego): candidates stay innermost.
+        """
         last = self.reach * self._world(ego) + self.still  # D_0 = aim - p_0
         aim = _as_complex(ego.pos)[:, None] + last
         b, c = last.shape
-        to_aim = np.empty((b, self.horizon, c), dtype=np.complex128)
+        # step-major, so that every step reads and writes whole contiguous (B, C) planes
+        to_aim = np.empty((self.horizon, b, c), dtype=np.complex128)
         work = cached(_HolonomicWork, b, c) if b <= SMALL_BATCH else _HolonomicWork(b, c)
         step, scale, scale_real, magnitude, push = work.buffers
         np.multiply(self.dt, _as_complex(ego.vel)[:, None], out=step)
         gain = self.gain
         absolute, divide, multiply, add, subtract = _STEP_UFUNCS
-        for out in to_aim.transpose(1, 0, 2):  # D_k of every ego, step by step
+        for out in to_aim:  # D_k of every ego, step by step
             absolute(last, magnitude)
             divide(gain, magnitude, scale_real)
             multiply(last, scale, push)
             add(step, push, step)
             last = subtract(last, step, out)
-        return subtract(aim[:, None, :], to_aim, to_aim)
+        return subtract(aim, to_aim, to_aim).transpose(1, 0, 2)
 
     def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
         """World-frame commands (B, 2) of the chosen candidates."""
