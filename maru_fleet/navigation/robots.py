@@ -188,8 +188,28 @@ class DiffDriveRollout:
         return self.candidates[best]
 
 
+class _OneOffRollouts:
+    """``rollout`` for callers that roll out once (tests, benchmarks): ``prepare`` then positions.
+
+    The Controller keeps the prepared rollout instead, so its constants are made once.
+    """
+
+    def prepare(self, candidates: np.ndarray, horizon: int, dt: float) -> Rollout:
+        raise NotImplementedError
+
+    def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
+        """Predicted positions (B, C, H, 2) after steps 1..H."""
+        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
+
+    def rollout_complex(
+        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
+    ) -> np.ndarray:
+        """Predicted positions (B, H, C) as complex x + iy."""
+        return self.prepare(candidates, horizon, dt).positions(ego)
+
+
 @dataclass(frozen=True)
-class HolonomicModel:
+class HolonomicModel(_OneOffRollouts):
     """Holonomic disc with the published code's smoothed velocity response."""
 
     name: str = "holonomic"
@@ -225,16 +245,6 @@ class HolonomicModel:
             dt=dt,
         )
 
-    def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2) after steps 1..H (see ``HolonomicRollout``)."""
-        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
-
-    def rollout_complex(
-        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
-    ) -> np.ndarray:
-        """Predicted positions (B, H, C) as complex x + iy (see ``HolonomicRollout``)."""
-        return self.prepare(candidates, horizon, dt).positions(ego)
-
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Commands scaled onto the disc |u| <= v_max."""
         u = np.asarray(u, dtype=float)
@@ -259,7 +269,7 @@ class HolonomicModel:
 
 
 @dataclass(frozen=True)
-class DiffDriveModel:
+class DiffDriveModel(_OneOffRollouts):
     """maru differential drive: (v, psi) with per-wheel limits, the paper's equation."""
 
     name: str = "diff-drive"
@@ -290,16 +300,6 @@ class DiffDriveModel:
         turn = np.exp(1j * (half[:, None] * (psi * dt)[None, :]))  # (H, C)
         path = np.cumsum((v * dt)[None, :] * turn, axis=0)
         return DiffDriveRollout(_frozen(path), _frozen(np.array(candidates, dtype=float)))
-
-    def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
-        """Predicted positions (B, C, H, 2) (see ``prepare``)."""
-        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
-
-    def rollout_complex(
-        self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
-    ) -> np.ndarray:
-        """Predicted positions (B, H, C) as complex (see ``prepare``)."""
-        return self.prepare(candidates, horizon, dt).positions(ego)
 
     def clamp(self, u: np.ndarray) -> np.ndarray:
         """Each wheel speed clipped to +-v_pref (what the robot's firmware does)."""
