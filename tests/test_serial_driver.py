@@ -76,6 +76,19 @@ def test_discovery_reports_a_missing_robot_and_runs_the_others(cradles, caplog) 
     assert len(missing_lines) == 1 and f"{cradles[0].port} serves [1, 2]" in missing_lines[0].getMessage()
 
 
+def test_a_cradle_that_never_opens_counts_as_down_and_its_robots_are_named_once(cradles, caplog, tmp_path) -> None:
+    """Missing robots are named only once every port has answered or failed to open, never early."""
+    absent = str(tmp_path / "no-such-cradle")
+    config = SerialDriverConfig(ports=(cradles[0].port, absent), robots=(1, 2, 5), limits=LIMITS)
+    with fleet_network() as peer, caplog.at_level(logging.INFO):
+        with SerialDriver(config, peer()) as driver:
+            wait_for(lambda: any("not served by any cradle" in r.getMessage() for r in caplog.records),
+                     what="missing-robot log")
+            assert driver.missing == {5}
+    lines = [r.getMessage() for r in caplog.records if "not served by any cradle" in r.getMessage()]
+    assert len(lines) == 1 and lines[0].startswith("robot 5 ") and "unknown (down)" in lines[0]
+
+
 def test_wheel_commands_reach_the_right_cradle_clamped_then_watchdog_stops(cradles) -> None:
     config = SerialDriverConfig(ports=tuple(c.port for c in cradles), robots=(1, 2, 5), limits=LIMITS)
     with fleet_network() as peer:

@@ -62,6 +62,7 @@ class CradlePort:
         self.path = path
         self.served: tuple[int, ...] | None = None
         self.opens = 0
+        self.tried = False  # the first open attempt is done: until then the port is not known to be down
         self.dropped_writes = 0
         self._driver = driver
         self._config = driver.config
@@ -137,7 +138,11 @@ class CradlePort:
     def _run(self) -> None:
         while not self._stop.is_set():
             if self._serial is None:
-                if not self._open():
+                opened = self._open()
+                first_try, self.tried = not self.tried, True
+                if not opened:
+                    if first_try:
+                        self._driver.report_missing()  # its robots will not be served until it opens
                     if self.opens == 0 and not self._warned_closed:
                         log.warning("cannot open cradle %s yet: retrying every %.1f s", self.path, self._config.reopen_s)
                         self._warned_closed = True
@@ -298,8 +303,14 @@ class SerialDriver:
         extra = sorted(set(ids) - set(self.config.robots))
         if extra:
             log.warning("cradle %s also serves robots %s, which are not configured: ignored", port.path, extra)
-        if any(p.connected and p.served is None for p in self.ports):
-            return  # another cradle may still name them
+        self.report_missing()
+
+    def report_missing(self) -> None:
+        """Name each configured robot no cradle serves, once every port has answered or failed to open."""
+        if not self.config.robots:
+            return
+        if any(p.served is None and (p.connected or not p.tried) for p in self.ports):
+            return  # another cradle may still name them (open and asked, or not opened yet)
         served_by = "; ".join(f"{p.path} serves {list(p.served) if p.served is not None else 'unknown (down)'}" for p in self.ports)
         with self._lock:  # both cradles' reader threads may answer at once: report each robot once
             newly_missing = sorted(self.missing - self._reported_missing)
