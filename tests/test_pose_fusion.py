@@ -111,8 +111,10 @@ def test_camera_takes_over_a_stale_pattern_and_hands_back_after_the_hysteresis()
         stop.set()
         thread.join(2)
     rows = snapshots.robot()
-    before = [r for r in rows if r[0] < blackout]
-    assert before and all(s == "pattern" for _, s, _, _ in before)
+    # the camera may serve the first snapshots, before the pattern's first report arrives
+    first_pattern = next(t for t, s, _, _ in rows if s == "pattern")
+    before = [r for r in rows if first_pattern <= r[0] < blackout]
+    assert before and all(s == "pattern" for _, s, _, _ in before), before
     during = [r for r in rows if blackout + SETTINGS.pattern_stale_after + 0.1 < r[0] < resumed]
     assert during and all(s == "camera" for _, s, _, _ in during), during
     # On the camera, the age is the camera's, not the stale pattern's.

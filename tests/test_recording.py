@@ -411,13 +411,18 @@ def test_long_recording_keeps_its_chunk_index_on_disk_and_the_file_seekable(tmp_
             recording.record(key, b'{"v": 1}', log_ns=0)
         recording.flush()
         tracemalloc.start()
-        before = tracemalloc.get_traced_memory()[0]
+        before = tracemalloc.take_snapshot()
         for n in range(1, chunks + 1):
             for key in topics:
                 recording.record(key, b'{"v": 1}', log_ns=n)
             recording.flush()
-        per_chunk = (tracemalloc.get_traced_memory()[0] - before) / chunks
+        after = tracemalloc.take_snapshot()
         tracemalloc.stop()
+    # only what the recording path allocated: threads left by earlier tests (bus callbacks,
+    # logging) allocate too, and must not count here
+    mine = [tracemalloc.Filter(True, "*mcap*"), tracemalloc.Filter(True, "*maru_fleet/recording*")]
+    grown = after.filter_traces(mine).compare_to(before.filter_traces(mine), "filename")
+    per_chunk = sum(stat.size_diff for stat in grown) / chunks
     assert per_chunk < 50, f"{per_chunk:.0f} B of Python memory per chunk (the mcap Writer kept ~1400)"
     assert list(tmp_path.iterdir()) == [path], "the spooled index must not outlive the recording"
 
