@@ -59,3 +59,20 @@ def test_contact_at_the_start_is_excused_until_the_robots_part() -> None:
     assert judge.observe(snap(1.0, {1: (0.0, 0.0), 2: (0.5, 0.0)})) == "running"
     assert judge.min_distance == 0.5
     assert judge.observe(snap(1.5, {1: (0.0, 0.0), 2: (0.2, 0.0)})) == "collision"
+
+
+def test_a_simulation_restart_mid_episode_does_not_turn_its_time_back() -> None:
+    """A restarted simulated driver counts from 0 again; the episode's time carries on (issue 8 soak)."""
+    judge = EpisodeJudge(5, [1, 2], np.array([[1.0, 0.0], [-1.0, 0.0]]), RULES)
+    judge.observe(snap(285.0, {1: (0.0, 0.0), 2: (-1.0, 1.2)}))
+    judge.observe(snap(288.0, {1: (0.5, 0.0), 2: (-0.9, 0.1)}))
+    assert judge.observe(snap(0.1, {1: (0.5, 0.0), 2: (-0.9, 0.1)})) == "running"
+    assert judge.elapsed == pytest.approx(3.0) and judge.clock_restarts == 1
+    assert judge.observe(snap(1.1, {1: (0.95, 0.0), 2: (-0.9, 0.1)})) == "success"
+    assert judge.reached_at == pytest.approx([4.0, 3.0])
+    assert judge.extra_times() == pytest.approx([4.0 - 1.0 / 0.5, 3.0 - 1.2 / 0.5])
+    late = EpisodeJudge(6, [1], np.array([[5.0, 0.0]]), RULES)
+    late.observe(snap(50.0, {1: (0.0, 0.0)}))
+    late.observe(snap(58.0, {1: (0.0, 0.0)}))
+    assert late.observe(snap(1.0, {1: (0.0, 0.0)})) == "running"
+    assert late.observe(snap(3.0, {1: (0.0, 0.0)})) == "timeout"

@@ -73,6 +73,7 @@ class EpisodeJudge:
     tipped: list[int] = field(init=False, default_factory=list)
     verdict: Verdict = field(init=False, default="running")
     elapsed: float = field(init=False, default=0.0)
+    clock_restarts: int = field(init=False, default=0)  # the fleet clock went back (a simulated driver restarted)
 
     def __post_init__(self) -> None:
         self.goals = np.asarray(self.goals, dtype=np.float64)
@@ -105,6 +106,10 @@ class EpisodeJudge:
         if self.t0 is None:
             self.t0 = snapshot.t
             self.starts = pos.copy()
+        elif snapshot.t - self.t0 < self.elapsed:
+            # a restarted simulation counts from 0 again: the episode's clock carries on where it was
+            self.t0 = snapshot.t - self.elapsed
+            self.clock_restarts += 1
         self.elapsed = snapshot.t - self.t0
         self.lost_since = np.where(ok, np.nan, np.where(np.isnan(self.lost_since), self.elapsed, self.lost_since))
         at_goal = ok & (np.linalg.norm(pos - self.goals, axis=1) < self.rules.goal_threshold)
