@@ -7,8 +7,11 @@ then the router) exist once.
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
 import re
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -25,6 +28,32 @@ from maru_fleet.estop import estop_key_for
 log = logging.getLogger(__name__)
 
 ESTOP_REPEAT_S = 0.5  # an active e-stop is re-sent so that a restarted agent hears it too
+MALLOC_ARENAS = 2  # glibc malloc arenas in the process that hosts the router (see limit_malloc_arenas)
+_M_ARENA_MAX = -8  # malloc.h
+
+
+def limit_malloc_arenas(arenas: int = MALLOC_ARENAS) -> bool:
+    """Cap glibc's malloc arenas in this process (`mallopt(M_ARENA_MAX)`); True if it was set.
+
+    glibc gives each new thread an arena of its own, up to 8 per core, and memory freed into
+    an arena stays there (in RSS) for that arena's next allocations. The router's process opens
+    and closes Zenoh links each time a child restarts, on whichever of Zenoh's runtime threads
+    runs them, so every restart left free space in one more arena: the session process grew
+    about 0.5 MB per child restart with glibc's malloc holding it free (issue 8, "Memory of the
+    session process" in docs/reliability.md). Two arenas keep that space reusable. Takes effect
+    for arenas made after the call, so it is called before the first Zenoh session opens; a
+    MALLOC_ARENA_MAX in the environment (which glibc has read already) is left to rule, and
+    other C libraries are left alone.
+    """
+    if not sys.platform.startswith("linux") or "MALLOC_ARENA_MAX" in os.environ:
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        if not hasattr(libc, "gnu_get_libc_version"):  # glibc only: musl's mallopt does nothing
+            return False
+        return bool(libc.mallopt(_M_ARENA_MAX, arenas))
+    except (OSError, AttributeError):
+        return False
 
 
 def local_endpoint(router: str) -> str:
@@ -78,6 +107,7 @@ class Fleet:
     def __init__(
         self, lab: LabConfig, run_dir: Path, echo: TextIO | None = None, skip_agents: Sequence[int] = ()
     ) -> None:
+        limit_malloc_arenas()  # before this process's first Zenoh session (the router's, just below)
         from maru_fleet.bus import Bus, BusConfig
         from maru_fleet.clock import FleetClock
 

@@ -1,4 +1,4 @@
-"""Issue 8: the `maru session` process keeps its size through repeated bursts of refused payloads.
+"""Issue 8: the `maru session` process keeps its size through refused payloads and child restarts.
 
 The process under test hosts what `maru session` hosts besides its children: the fleet's router
 (`Fleet`, not started), the recorder on its own Zenoh session, a session runner and the method
@@ -9,6 +9,12 @@ default shared memory on (a restarted process is a new sender too), and reads it
 bursts. Before the fix the recorder copied every oversized payload through an unbounded queue and
 every new sender's 16 MiB shared-memory pool stayed mapped: the soak's session grew 101 MB in 8
 minutes.
+
+The second test SIGKILLs and restarts peers that publish and subscribe as the simulated driver
+does, six at a time, and reads the session process's RSS after each round. Before glibc's
+malloc arenas were capped in that process (`deploy.fleet_stack.limit_malloc_arenas`) each
+round left free memory behind in one more of Zenoh's threads' arenas: about 0.5 MB per child
+restart in the hour soak.
 """
 
 from __future__ import annotations
@@ -66,6 +72,34 @@ for (_key, reason), n in recorder.dropped.items():
     refused[reason] = refused.get(reason, 0) + n
 print(json.dumps({"recorded": sum(recorder.counts.values()), "refused": refused}), flush=True)
 """
+
+
+FAKE_PEER = r"""
+import sys, time
+from pathlib import Path
+import zenoh
+config, prefix, robots = Path(sys.argv[1]).read_text(), sys.argv[2], int(sys.argv[3])
+session = zenoh.open(zenoh.Config.from_json5(config))  # the fleet's BusConfig, without importing pydantic
+subscribers = [session.declare_subscriber(f"{prefix}/{key}", lambda _sample: None)
+               for key in ("robot/*/wheels", "fleet/estop/**", "sim/teleport", "fleet/states")]
+token = session.liveliness().declare_token(f"{prefix}/alive/peer/{robots}")
+clock = session.declare_publisher(f"{prefix}/clock", express=True)
+truth = session.declare_publisher(f"{prefix}/sim/truth")
+status = [session.declare_publisher(f"{prefix}/robot/{r}/status", express=True) for r in range(1, robots + 1)]
+print("ready", flush=True)
+n = 0
+while True:  # the simulated driver's rates: clock and truth at 50 Hz, a status per robot at 25 Hz
+    clock.put(b'{"v": 1, "t": %d, "speed": 4.0}' % n)
+    truth.put(b"t" * 1500)
+    for publisher in status if n % 2 == 0 else ():
+        publisher.put(b"s" * 300)
+    n += 1
+    time.sleep(0.02)
+"""
+ROUNDS = 14  # of RESTARTS peers killed and started again
+WARMUP_ROUNDS = 3  # the session process's receive paths and Zenoh's thread pool reach their size
+RESTARTS = 6
+RESTART_GROWTH_LIMIT_MB = 2.8  # over the 11 measured rounds: 3.9 to 4.7 MB before the fix, 1.2 to 1.8 after
 
 
 def rss_mb(pid: int) -> float:
@@ -182,3 +216,55 @@ def test_session_process_memory_stays_flat_through_repeated_garbage_bursts(tmp_p
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["refused"].get("oversized", 0) > 0, "the recorder never saw an oversized payload"
     assert summary["recorded"] > 0
+
+
+def start_session_process(tmp_path: Path, lab) -> subprocess.Popen:
+    lab_file = tmp_path / "lab.json"
+    lab_file.write_text(lab.model_dump_json())
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SESSION_PROCESS, str(lab_file), str(tmp_path / "run")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready", "the session process did not start"
+    return proc
+
+
+def test_session_process_memory_stays_flat_through_repeated_child_restarts(tmp_path: Path) -> None:
+    lab = sim_fault_lab(3, prefix="restarts")
+    peer_config = tmp_path / "peer.json5"
+    peer_config.write_text(str(BusConfig(prefix=lab.prefix, connect=(lab.router,)).to_zenoh()))
+    proc = start_session_process(tmp_path, lab)
+    samples: list[float] = []
+    peers: list[subprocess.Popen] = []
+    try:
+        for _ in range(ROUNDS):
+            peers = [
+                subprocess.Popen([sys.executable, "-c", FAKE_PEER, str(peer_config), lab.prefix, "7"], cwd=ROOT,
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                for _ in range(RESTARTS)
+            ]
+            for peer in peers:
+                assert peer.stdout is not None and peer.stdout.readline().strip() == "ready", "a peer did not start"
+            time.sleep(1.5)  # traffic through the session process's links to each peer
+            for peer in peers:
+                peer.kill()
+            for peer in peers:
+                peer.communicate(timeout=10)
+            time.sleep(1.2)  # past the 1 s lease: the session process has closed those links
+            assert proc.poll() is None, "the session process died"
+            samples.append(rss_mb(proc.pid))
+        proc.terminate()
+        proc.communicate(timeout=30)
+    finally:
+        for peer in peers:
+            if peer.poll() is None:
+                peer.kill()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    baseline = samples[WARMUP_ROUNDS - 1]
+    growth = samples[-1] - baseline
+    restarts = (ROUNDS - WARMUP_ROUNDS) * RESTARTS
+    record("session process, child restarts", f"RSS growth over {restarts} peer restarts (MB)",
+           f"{growth:.1f} (baseline {baseline:.0f}, samples {' '.join(f'{mb:.1f}' for mb in samples)})")
+    assert growth < RESTART_GROWTH_LIMIT_MB, f"RSS {baseline:.1f} MB after warm-up, then {samples[WARMUP_ROUNDS:]} MB"
