@@ -245,6 +245,27 @@ def test_convention_engages_close_neighbours_ahead_only():
     np.testing.assert_array_equal(actions[0, 4:], [1.0, -1.0, -1.0, -1.0])
 
 
+def test_convention_also_engages_far_neighbours_on_a_collision_course():
+    from maru_fleet.navigation.planner import PAD_DISTANCE
+    from sim.train.prior import ConventionPrior, convention_actions
+
+    prior = ConventionPrior(engage_gap=0.3, course_horizon=4.0, course_clearance=0.4, course_speed=0.8)
+    obs = np.zeros((1, 5 + 7 * 5), np.float32)
+    obs[0, 3:5] = (0.15, 3.0)  # ego radius, distance to its goal (+x)
+    nb = obs[0, 5:].reshape(5, 7)
+    nb[0, [0, 1, 2, 4, 5]] = (2.0, 0.1, -0.8, 0.15, 1.7)   # head-on, meets in 1.25 s: engaged
+    nb[1, [0, 1, 2, 4, 5]] = (2.0, 1.5, 0.8, 0.15, 2.2)    # same speed and direction alongside: never closes
+    nb[2, [0, 1, 3, 4, 5]] = (4.0, -4.0, 0.8, 0.15, 5.3)   # crosses the ego's path, arrives in 5 s: too late
+    nb[3, [0, 1, 3, 4, 5]] = (2.0, -2.0, 0.8, 0.15, 2.5)   # crosses the ego's path as it gets there: engaged
+    nb[4, 5] = PAD_DISTANCE
+    np.testing.assert_array_equal(convention_actions(obs, prior)[0, 5:], [1.0, -1.0, -1.0, 1.0, -1.0])
+    off = prior.model_copy(update={"course_horizon": 0.0})
+    np.testing.assert_array_equal(convention_actions(obs, off)[0, 5:], [-1.0] * 5)
+    at_goal = obs.copy()
+    at_goal[0, 4] = 0.1  # an ego at its goal stands still: the head-on robot still comes at it
+    np.testing.assert_array_equal(convention_actions(at_goal, prior)[0, 5:], [1.0, -1.0, -1.0, -1.0, -1.0])
+
+
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 

@@ -27,6 +27,15 @@ def train(
         False, "--convention-prior",
         help="first fit the actor to the passing convention (close neighbours ahead passed counter-clockwise), then PPO",
     ),
+    convention_near: float = typer.Option(
+        0.8, help="convention: engage neighbours ahead closer than this surface gap"
+    ),
+    convention_course: float = typer.Option(
+        0.0, help="convention: also engage neighbours on a collision course within this many seconds (0: off)"
+    ),
+    convention_clearance: float = typer.Option(
+        0.5, help="convention: a course passing closer than this surface gap is a collision course"
+    ),
     log_std_init: float = typer.Option(-0.5, help="initial log standard deviation of the policy (before the tanh)"),
     eval_every: int = typer.Option(5, help="iterations between held-out evaluations"),
     eval_episodes: int = typer.Option(50, help="held-out Random episodes per evaluation"),
@@ -43,6 +52,7 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from sim.train.ppo import PPOConfig
+    from sim.judge import JudgeSettings
     from sim.train.prior import ConventionPrior
     from sim.train.shipping import ship_planner
     from sim.train.trainer import Trainer, TrainError, TrainSettings
@@ -64,7 +74,11 @@ def train(
                 eval_every=eval_every,
                 eval_episodes=eval_episodes,
                 domain_randomisation=domain_randomisation,
-                prior=ConventionPrior() if convention_prior else None,
+                prior=ConventionPrior(
+                    engage_gap=convention_near, course_horizon=convention_course,
+                    course_clearance=convention_clearance,
+                    course_speed=JudgeSettings.for_kinematics(kinematics).v_max,
+                ) if convention_prior else None,
                 log_std_init=log_std_init,
                 ppo=PPOConfig(lr=lr, entropy_coef=entropy, minibatch=minibatch),
             )

@@ -2,7 +2,8 @@
 
 PPO from a random actor leaves the Planner without a convention on symmetric encounters: every
 agent picks its own side and Crossing deadlocks. The convention "pass every close neighbour ahead
-of you counter-clockwise, ignore the rest" is one line of geometry, and the WNumMPC Controller
+of you counter-clockwise, ignore the rest" is one line of geometry (optionally also those on a
+collision course: Crossing then flows like a roundabout from the first step), and the WNumMPC Controller
 already turns it into decisive passing (N = 9 Crossing: 97% with it, 90% for Vanilla MPC). The
 actor is first fitted to it by regression on observations from Random episodes, so PPO starts
 from a Planner that breaks symmetry and learns, on Random instances only, when to deviate.
@@ -15,7 +16,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation.navigator import make_navigator
-from maru_fleet.navigation.planner import NEIGHBOUR_FEATURES, SELF_FEATURES, actions_to_plan
+from maru_fleet.navigation.planner import NEIGHBOUR_FEATURES, PAD_DISTANCE, SELF_FEATURES, actions_to_plan
 from maru_fleet.navigation.planner_net import PlannerNet
 from sim.batch import BatchSimulator, StepRecord
 from sim.instances import generate
@@ -23,6 +24,10 @@ from sim.judge import JudgeSettings
 
 _GAP = 5  # neighbour feature: centre distance minus both radii
 _AHEAD = 0  # neighbour feature: relative x in the goal-aligned frame
+_RADIUS = 4  # neighbour feature: its radius
+_EGO_RADIUS = 3  # self feature
+_GOAL_DISTANCE = 4  # self feature
+_AT_GOAL = 0.3  # an ego this close to its goal is taken to stand still
 
 
 class ConventionPrior(BaseModel):
@@ -33,10 +38,36 @@ class ConventionPrior(BaseModel):
     target: float = Field(0.3, gt=-1.0, lt=1.0, description="target winding number for every engaged neighbour")
     engage_gap: float = Field(0.8, gt=0.0, description="neighbours closer than this (surface gap) are engaged")
     behind: float = Field(0.1, ge=0.0, description="engage neighbours up to this far behind the ego")
+    course_horizon: float = Field(
+        0.0, ge=0.0, description="also engage farther neighbours on a collision course within this many seconds (0: off)"
+    )
+    course_clearance: float = Field(0.5, gt=0.0, description="a course passing closer than this (surface gap) is a collision course")
+    course_speed: float = Field(0.8, gt=0.0, description="the ego's intended speed towards its goal when courses are projected")
     episodes: int = Field(64, ge=1, description="Random episodes whose observations the actor is fitted on")
     steps: int = Field(400, ge=1, description="Adam steps of the fit")
     lr: float = Field(1e-3, gt=0.0)
     squash: float = Field(0.9, gt=0.0, lt=1.0, description="regression targets are atanh of actions clipped to +-this")
+
+
+def on_collision_course(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
+    """(B, M) neighbours whose straight course passes the ego within the clearance, soon.
+
+    The ego is projected at its intended speed towards its goal (+x of the frame), not its
+    current velocity, so robots at rest at the start of an episode already see who is coming.
+    """
+    b = obs.shape[0]
+    m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
+    feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES).astype(np.float64)
+    rel = feat[..., 0] + 1j * feat[..., 1]
+    ego_speed = np.where(obs[:, _GOAL_DISTANCE] > _AT_GOAL, prior.course_speed, 0.0)
+    closing = feat[..., 2] + 1j * feat[..., 3] - ego_speed[:, None]
+    speed2 = np.abs(closing) ** 2
+    moving = speed2 > 1e-6
+    t_closest = np.where(moving, -(rel * np.conj(closing)).real / np.where(moving, speed2, 1.0), np.inf)
+    miss = np.abs(rel + closing * np.where(moving, np.clip(t_closest, 0.0, None), 0.0))
+    miss_gap = miss - feat[..., _RADIUS] - obs[:, _EGO_RADIUS, None]
+    real = feat[..., _GAP] < PAD_DISTANCE / 2
+    return real & (t_closest > 0.0) & (t_closest < prior.course_horizon) & (miss_gap < prior.course_clearance)
 
 
 def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
@@ -44,7 +75,10 @@ def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     b = obs.shape[0]
     m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
     feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES)
-    engaged = (feat[..., _GAP] < prior.engage_gap) & (feat[..., _AHEAD] > -prior.behind)
+    close = feat[..., _GAP] < prior.engage_gap
+    if prior.course_horizon > 0.0:
+        close = close | on_collision_course(obs, prior)
+    engaged = close & (feat[..., _AHEAD] > -prior.behind)
     return np.concatenate([np.full((b, m), prior.target), np.where(engaged, 1.0, -1.0)], axis=1)
 
 

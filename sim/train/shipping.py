@@ -12,6 +12,16 @@ from sim.train.logbook import read_rows
 MAX_BYTES = 1_000_000
 
 
+def _convention_flags(prior: dict | None) -> list[str]:
+    """The `maru train` options that give this convention prior (none without one)."""
+    if not prior:
+        return []
+    flags = ["--convention-prior", f"--convention-near {prior['engage_gap']}"]
+    if prior.get("course_horizon"):
+        flags += [f"--convention-course {prior['course_horizon']}", f"--convention-clearance {prior['course_clearance']}"]
+    return flags
+
+
 def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_DIR) -> Path:
     """Install `planner_path` as the default planner for its setting; writes NAME.json beside it."""
     planner = Planner.load(planner_path)
@@ -43,7 +53,7 @@ def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_D
                 f"--eval-every {t['eval_every']} --eval-episodes {t['eval_episodes']}",
             ]
             + [f"--log-std-init {t['log_std_init']}"]
-            + (["--convention-prior"] if t.get("prior") else [])
+            + _convention_flags(t.get("prior"))
             + (["--domain-randomisation"] if t["domain_randomisation"] else [])
         ),
         "eval": next((r for r in evals if r["iteration"] == t.get("iterations_done")), evals[-1] if evals else None),
