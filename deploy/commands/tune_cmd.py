@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         from sim.tuning import TuningSettings, check_name, save, tune
 
         if method not in ("vanilla", "tmpc"):
-            _fail(f"cannot tune {method!r}: use vanilla or tmpc (wnum uses vanilla's weights)")
+            _fail(f"cannot tune {method!r}: use vanilla or tmpc (wnum keeps the published weights its Planners were trained with)")
         if make_default and save_as is None:
             _fail("--default needs --save NAME")
         path = weights_file or WEIGHTS_PATH
