@@ -53,6 +53,11 @@ class FleetClock:
     def speed(self) -> float:
         return self._speed
 
+    @property
+    def epoch(self) -> int:
+        """How many times the followed simulation restarted: times from before belong to another timeline."""
+        return self._epoch
+
     def update(self, clock: Clock) -> None:
         """Adopt a published simulation time; the bus callback of `follow`."""
         with self._lock:

@@ -68,6 +68,10 @@ class PoseEstimator:
         self._tracks: dict[int, _Track] = {}
         self.rejected_jumps = 0
 
+    def forget(self) -> None:
+        """Drop every robot's history: the fleet clock restarted, and old times would hide new reports."""
+        self._tracks.clear()
+
     def update(self, status: RobotStatus) -> None:
         """Take one raw report; out-of-order and repeated reports are dropped."""
         x, y = self.calibration.px_to_world(np.array([status.x_px, status.y_px], dtype=np.float64))

@@ -56,6 +56,12 @@ class PoseFusion:
         self.settings = settings or FusionSettings()
         self._robots: dict[int, _Robot] = {}
 
+    def forget(self) -> None:
+        """Start over on a restarted fleet clock: both estimators' histories and every source choice."""
+        self.pattern.forget()
+        self.camera.forget()
+        self._robots.clear()
+
     def _robot(self, robot_id: int) -> _Robot:
         return self._robots.setdefault(robot_id, _Robot())
 

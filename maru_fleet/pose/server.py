@@ -46,6 +46,7 @@ class PoseServer:
         self.cameras = list(cameras)
         self.clock = clock
         self.period = 1.0 / rate_hz
+        self._epoch = clock.epoch
         self.seq = 0
         self._lock = threading.Lock()
         self._received = 0
@@ -58,8 +59,22 @@ class PoseServer:
             bus.subscribe(bus.keys.detections(view.name), CameraDetections, self._camera_callback(view))
         bus.liveliness_token("pose", "server")
 
+    def _follow_clock(self) -> None:
+        """After a simulation restart, drop the old timeline (the caller holds the lock).
+
+        Every history is stamped in the old, later times: new reports would count as out of
+        order, and robots would stay frozen where they were, looking fresh, until the new clock
+        caught up (about a minute at --speed 4).
+        """
+        if self.clock.epoch != self._epoch:
+            self._epoch = self.clock.epoch
+            self.fusion.forget()
+            log.warning("the fleet clock restarted (a simulated driver restart): pose histories dropped; "
+                        "each robot is back with its next report")
+
     def _on_status(self, status: RobotStatus, _key: str) -> None:
         with self._lock:
+            self._follow_clock()
             self.estimator.update(status)
             self.fusion.pattern_seen(status.robot_id, status.t)
             self._received += 1
@@ -79,6 +94,7 @@ class PoseServer:
             for pose in trusted:
                 counts[pose.robot_id] = counts.get(pose.robot_id, 0) + 1
             with self._lock:
+                self._follow_clock()
                 self._frames += 1
                 for pose in trusted:
                     if counts[pose.robot_id] == 1:  # a robot seen twice (a reflection) is not trusted
@@ -91,6 +107,7 @@ class PoseServer:
         model = self.wheels.get(cmd.robot_id, DEFAULT_WHEELS)
         v, _psi = model.to_motion(np.array([cmd.right], dtype=float), np.array([cmd.left], dtype=float))
         with self._lock:
+            self._follow_clock()
             self.estimator.command(cmd.robot_id, cmd.t, float(v[0]))
             self.fusion.camera.command(cmd.robot_id, cmd.t, float(v[0]))
 
@@ -102,6 +119,7 @@ class PoseServer:
     def tick(self) -> FleetSnapshot:
         """Publish one snapshot at the current fleet time."""
         with self._lock:
+            self._follow_clock()
             snapshot = self.fusion.snapshot(self.clock.now(), self.seq)
         self._publisher.put(snapshot)
         self.seq += 1
