@@ -6,7 +6,6 @@ stranger on the fleet's router while an episode runs and after it ends.
 
 from __future__ import annotations
 
-import json
 import re
 import threading
 import time
@@ -15,13 +14,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from bus_helpers import sample_messages
+from bad_payloads import KINDS, bad_payloads, fleet_topics
 from fault_helpers import SimStack, drop_lines, moving, record
 from maru_fleet.bus import BusConfig
-from maru_fleet.messages import (
-    CameraDetections, Clock, EStop, FleetSnapshot, Goal, Plan, RobotStatus, WheelCommand,
-)
-from sim.sim_topics import SimPose, SimTeleport
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -29,45 +24,13 @@ START = np.array([[-1.0, 1.0], [0.0, 1.0], [1.0, 1.0]])
 GOALS = START * [1, -1]
 ROUND_S = 0.05
 OVERSIZED_EVERY = 20  # rounds; each oversized payload is 1.2 MB
-KINDS = ("malformed", "invalid", "version", "oversized")
-
-
-def bad_payloads(model: object) -> dict[str, bytes]:
-    """One payload of each refused kind for a topic carrying `model`'s type."""
-    newer = json.loads(model.model_dump_json())
-    newer["v"] = model.SCHEMA_VERSION + 1
-    return {
-        "malformed": b'\xff\xfd{"v": 1, "robot_id": ',
-        "invalid": b'{"v": 1, "unexpected": [1, 2, 3]}',
-        "version": json.dumps(newer).encode(),
-        "oversized": b"[" + b"0," * 600_000 + b"0]",
-    }
-
-
-def topics(keys, robots: list[int]) -> dict[str, object]:
-    samples = sample_messages()
-    teleport = SimTeleport(poses=[SimPose(robot_id=1, x=0.0, y=0.0)], t=1.0)
-    table: dict[str, object] = {}
-    for rid in robots:
-        table[keys.status(rid)] = samples[RobotStatus]
-        table[keys.wheels(rid)] = samples[WheelCommand]
-        table[keys.goal(rid)] = samples[Goal]
-        table[keys.plan(rid)] = samples[Plan]
-    table.update({
-        keys.fleet_states: samples[FleetSnapshot], keys.estop: samples[EStop],
-        keys.estop_release: samples[EStop], keys.clock: samples[Clock], keys.sim_teleport: teleport,
-        keys.detections("top"): samples[CameraDetections],
-    })
-    return table
-
-
 class Flood:
     """A stranger's session putting every bad kind on every topic, round after round."""
 
     def __init__(self, stack: SimStack) -> None:
         config = BusConfig(prefix=stack.lab.prefix, connect=(stack.endpoint,)).to_zenoh()
         self.session = zenoh.open(config)
-        self.payloads = {key: bad_payloads(model) for key, model in topics(stack.bus.keys, stack.lab.robot_ids).items()}
+        self.payloads = {key: bad_payloads(model) for key, model in fleet_topics(stack.bus.keys, stack.lab.robot_ids).items()}
         self.sent = dict.fromkeys(KINDS, 0)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)

@@ -31,10 +31,11 @@ import pytest
 import zenoh
 
 from bus_helpers import sample_messages
+from bad_payloads import KINDS, bad_payloads, fleet_topics
 from fault_helpers import record, sim_fault_lab
 from maru_fleet.bus import Bus, BusConfig
 from maru_fleet.keys import Keys
-from maru_fleet.messages import Clock, EStop, FleetSnapshot, Goal, Plan, RobotState, RobotStatus, WheelCommand
+from maru_fleet.messages import FleetSnapshot, RobotState, RobotStatus
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -43,8 +44,6 @@ BURSTS = 4
 BURST_SIZE = 200
 PACE_S = 0.005  # between the payloads of a burst, as in the soak
 GROWTH_LIMIT_MB = 8.0  # after priming; the soak allows 20 over an hour, the issue "a few"
-KINDS = ("malformed", "invalid", "version", "oversized")
-OVERSIZED = b"[" + b"0," * 600_000 + b"0]"
 
 SESSION_PROCESS = r"""
 import json, signal, sys, threading
@@ -107,17 +106,6 @@ def rss_mb(pid: int) -> float:
     return int(status.split("VmRSS:")[1].split()[0]) / 1024
 
 
-def refused_payloads(model: object) -> dict[str, bytes]:
-    newer = json.loads(model.model_dump_json())
-    newer["v"] = model.SCHEMA_VERSION + 1
-    return {
-        "malformed": b'\xff\xfd{"v": 1, "robot_id": ',
-        "invalid": b'{"v": 1, "unexpected": [1, 2, 3]}',
-        "version": json.dumps(newer).encode(),
-        "oversized": OVERSIZED,
-    }
-
-
 class Stranger:
     """A new Zenoh session on the router, with Zenoh's default shared memory, putting raw payloads."""
 
@@ -161,16 +149,6 @@ class FleetTraffic:
         self._thread.join(2.0)
 
 
-def fleet_topics(keys: Keys, robot_ids: list[int]) -> dict[str, object]:
-    """The fleet's topics and a valid message of each one's type."""
-    samples = sample_messages()
-    table: dict[str, object] = {keys.fleet_states: samples[FleetSnapshot], keys.estop: samples[EStop], keys.clock: samples[Clock]}
-    for rid in robot_ids:
-        table.update({keys.status(rid): samples[RobotStatus], keys.wheels(rid): samples[WheelCommand],
-                      keys.goal(rid): samples[Goal], keys.plan(rid): samples[Plan]})
-    return table
-
-
 def test_session_process_memory_stays_flat_through_repeated_garbage_bursts(tmp_path: Path) -> None:
     lab = sim_fault_lab(3, prefix="memory")
     lab_file = tmp_path / "lab.json"
@@ -179,7 +157,7 @@ def test_session_process_memory_stays_flat_through_repeated_garbage_bursts(tmp_p
         [sys.executable, "-c", SESSION_PROCESS, str(lab_file), str(tmp_path / "run")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )
-    payloads = {key: refused_payloads(model) for key, model in fleet_topics(Keys(lab.prefix), lab.robot_ids).items()}
+    payloads = {key: bad_payloads(model) for key, model in fleet_topics(Keys(lab.prefix), lab.robot_ids).items()}
     rng = random.Random(8)
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready", "the session process did not start"
