@@ -393,9 +393,40 @@ def test_every_schema_in_a_recording_is_self_contained() -> None:
     assert "robot_id" in fleet["properties"]["robots"]["items"]["properties"]
 
 
+LONG_RECORDING = r"""
+import sys, tracemalloc
+from pathlib import Path
+from maru_fleet.keys import Keys
+from maru_fleet.recording.writer import McapRecording
+
+path, prefix, chunks = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+keys = Keys(prefix)
+topics = [keys.status(rid) for rid in range(1, 8)] + [keys.wheels(rid) for rid in range(1, 8)]
+with McapRecording(path, keys, scene=False, flush_interval_s=3600) as recording:
+    for key in topics:
+        recording.record(key, b'{"v": 1}', log_ns=0)
+    recording.flush()
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for n in range(1, chunks + 1):
+        for key in topics:
+            recording.record(key, b'{"v": 1}', log_ns=n)
+        recording.flush()
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+mine = [tracemalloc.Filter(True, "*mcap*"), tracemalloc.Filter(True, "*maru_fleet/recording*")]
+grown = after.filter_traces(mine).compare_to(before.filter_traces(mine), "filename")
+print(sum(stat.size_diff for stat in grown) / chunks)
+"""
+
+
 def test_long_recording_keeps_its_chunk_index_on_disk_and_the_file_seekable(tmp_path: Path) -> None:
-    """Issue 8: a chunk per flush (every 0.25 s) and per 32 KB; the index of each must not stay in memory."""
-    import tracemalloc
+    """Issue 8: a chunk per flush (every 0.25 s) and per 32 KB; the index of each must not stay in memory.
+
+    The recording runs in a fresh interpreter: tracemalloc must not start or stop while threads
+    left by earlier tests call into Python (CPython 3.11 can crash there), and their allocations
+    must not count.
+    """
     import zlib
 
     from mcap.reader import make_reader
@@ -406,23 +437,10 @@ def test_long_recording_keeps_its_chunk_index_on_disk_and_the_file_seekable(tmp_
     path = tmp_path / "long.mcap"
     topics = [keys.status(rid) for rid in range(1, 8)] + [keys.wheels(rid) for rid in range(1, 8)]
     chunks = 3000
-    with McapRecording(path, keys, scene=False, flush_interval_s=3600) as recording:
-        for key in topics:
-            recording.record(key, b'{"v": 1}', log_ns=0)
-        recording.flush()
-        tracemalloc.start()
-        before = tracemalloc.take_snapshot()
-        for n in range(1, chunks + 1):
-            for key in topics:
-                recording.record(key, b'{"v": 1}', log_ns=n)
-            recording.flush()
-        after = tracemalloc.take_snapshot()
-        tracemalloc.stop()
-    # only what the recording path allocated: threads left by earlier tests (bus callbacks,
-    # logging) allocate too, and must not count here
-    mine = [tracemalloc.Filter(True, "*mcap*"), tracemalloc.Filter(True, "*maru_fleet/recording*")]
-    grown = after.filter_traces(mine).compare_to(before.filter_traces(mine), "filename")
-    per_chunk = sum(stat.size_diff for stat in grown) / chunks
+    proc = _spawn(LONG_RECORDING, path, PREFIX, chunks)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    per_chunk = float(out.strip().splitlines()[-1])
     assert per_chunk < 50, f"{per_chunk:.0f} B of Python memory per chunk (the mcap Writer kept ~1400)"
     assert list(tmp_path.iterdir()) == [path], "the spooled index must not outlive the recording"
 
