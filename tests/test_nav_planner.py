@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from maru_fleet.navigation.planner import (
+    PAD_DISTANCE,
     PlannerUnavailable,
     Planner,
     encode_observation,
@@ -16,7 +17,7 @@ from maru_fleet.navigation.planner import (
     observation_size,
     untrained_planner,
 )
-from maru_fleet.navigation.planner_net import PlannerNet, TanhNormal
+from maru_fleet.navigation.planner_net import PairwisePlannerNet, PlannerNet, TanhNormal, actor_for, actor_from_planner
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
 
 torch.set_num_threads(1)
@@ -127,6 +128,84 @@ def test_planner_net_and_numpy_planner_agree(tmp_path: Path) -> None:
     with torch.no_grad():
         np.testing.assert_allclose(back(torch.as_tensor(obs)).numpy(), planner.mean(obs),
                                    atol=1e-4)
+
+
+def _trained_pairwise(seed: int = 3) -> Planner:
+    """A pairwise Planner with random non-trivial weights (the initial output layer is nearly zero)."""
+    torch.manual_seed(seed)
+    net = actor_for("pairwise", 5, log_std_init=-1.0)
+    with torch.no_grad():
+        for p in net.mean_parameters():
+            p.normal_(0.0, 0.4)
+    return net.to_planner(trained=True, metadata={"kinematics": "holonomic", "n_agents": 5})
+
+
+def test_pairwise_net_and_numpy_planner_agree_and_round_trip(tmp_path: Path) -> None:
+    planner = _trained_pairwise()
+    ego, nb = _world()
+    obs, _ = encode_observation(ego, nb)
+    net = actor_from_planner(planner)
+    assert isinstance(net, PairwisePlannerNet) and planner.arch == "pairwise" and planner.n_neighbours is None
+    with torch.no_grad():
+        dist = net.distribution(torch.as_tensor(obs))
+    np.testing.assert_allclose(dist.mode.double().numpy(), np.tanh(planner.mean(obs)), atol=1e-5)
+    assert dist.scale.shape == (len(obs), 8) and torch.allclose(dist.scale[:, :4], torch.tensor(np.exp(-1.0), dtype=torch.float32))
+    loaded = Planner.load(planner.save(tmp_path / "holonomic-n5.npz"))
+    assert loaded.arch == "pairwise"
+    np.testing.assert_allclose(loaded.mean(obs), planner.mean(obs))
+
+
+def test_pairwise_planner_treats_every_neighbour_slot_alike() -> None:
+    """Permuting the neighbour slots permutes the outputs; the MLP has no such symmetry."""
+    planner = _trained_pairwise()
+    ego, nb = _world()
+    obs, _ = encode_observation(ego, nb)
+    perm = np.array([2, 0, 3, 1])
+    shuffled = obs.copy()
+    shuffled[:, 5:] = obs[:, 5:].reshape(-1, 4, 7)[:, perm].reshape(-1, 28)
+    targets, alphas = planner.plan(obs)
+    t2, a2 = planner.plan(shuffled)
+    np.testing.assert_allclose(t2, targets[:, perm], atol=1e-12)
+    np.testing.assert_allclose(a2, alphas[:, perm], atol=1e-12)
+    mlp = untrained_planner("holonomic", 5, seed=1)
+    mlp.weights[-1] = np.random.default_rng(0).normal(size=mlp.weights[-1].shape)
+    assert not np.allclose(mlp.plan(shuffled)[0], mlp.plan(obs)[0][:, perm], atol=1e-3)
+
+
+def test_pairwise_planner_takes_any_number_of_neighbours() -> None:
+    """Padding slots change nothing, and a Planner made for N = 5 plans for a fleet of 8."""
+    planner = _trained_pairwise()
+    ego, nb = _world()
+    obs, _ = encode_observation(ego, nb)
+    pad = np.zeros((len(obs), 3, 7), np.float32)
+    pad[..., 5] = PAD_DISTANCE
+    padded = np.concatenate([obs, pad.reshape(len(obs), 21)], axis=1)
+    targets, alphas = planner.plan(obs)
+    t_pad, a_pad = planner.plan(padded)
+    np.testing.assert_allclose(t_pad[:, :4], targets, atol=1e-12)
+    np.testing.assert_allclose(a_pad[:, :4], alphas, atol=1e-12)
+    big_ego, big_nb = _world(seed=4, n=8)
+    big_obs, _ = encode_observation(big_ego, big_nb)
+    t8, a8 = planner.plan(big_obs)
+    assert t8.shape == (len(big_obs), 7) and np.all(np.abs(t8) <= 1.0) and np.all((a8 >= 0.0) & (a8 <= 1.0))
+
+
+def test_a_pairwise_planner_of_the_nearest_fleet_size_stands_in(tmp_path: Path, caplog) -> None:
+    """Only a pairwise Planner may stand in for a fleet size without its own file; an MLP cannot."""
+    untrained_planner("holonomic", 3, arch="mlp").save(tmp_path / "holonomic-n3.npz")
+    pairwise = _trained_pairwise()
+    pairwise.metadata["n_agents"] = 7
+    pairwise.save(tmp_path / "holonomic-n7.npz")
+    with caplog.at_level("WARNING"):
+        stand_in = load_planner("holonomic", 4, directory=tmp_path)  # N = 3 is nearer, but an MLP
+    assert stand_in.arch == "pairwise" and stand_in.metadata["n_agents"] == 7
+    assert "N=4" in caplog.text and "N=7" in caplog.text
+    ego, nb = _world(n=4)
+    obs, _ = encode_observation(ego, nb)
+    assert stand_in.plan(obs)[0].shape == (len(obs), 3)
+    assert load_planner("holonomic", 3, directory=tmp_path).arch == "mlp"
+    with pytest.raises(PlannerUnavailable, match="maru train"):
+        load_planner("diff-drive", 7, directory=tmp_path)
 
 
 def test_untrained_planner_is_labelled_and_missing_weights_explain() -> None:

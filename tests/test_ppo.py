@@ -103,7 +103,8 @@ def bandit_round(policy: GaussianPolicy, critic: Critic, gen: torch.Generator, n
     return batch, float(reward.mean())
 
 
-def train_bandit(seed: int, rounds: int) -> tuple[list[float], GaussianPolicy]:
+def train_bandit(seed: int, rounds: int, anchor: float = 0.0) -> tuple[list[float], GaussianPolicy]:
+    """PPO on the bandit; with ``anchor`` > 0 the mean is also held near 0 (targets of an anchor loss)."""
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     policy, critic = GaussianPolicy(1, 1), Critic(1, 8)
@@ -111,7 +112,9 @@ def train_bandit(seed: int, rounds: int) -> tuple[list[float], GaussianPolicy]:
     curve = []
     for _ in range(rounds):
         batch, mean_reward = bandit_round(policy, critic, gen)
-        ppo.update(batch, gen)
+        batch.anchor = torch.zeros_like(batch.raw_action)
+        stats = ppo.update(batch, gen, anchor_weight=anchor)
+        assert ("anchor_loss" in stats) == (anchor > 0.0)
         curve.append(mean_reward)
     return curve, policy
 
@@ -122,6 +125,18 @@ def test_ppo_learns_contextual_bandit():
         means = policy.mean(torch.tensor([[-1.0], [1.0]]))[:, 0].numpy()
     np.testing.assert_allclose(means, [-0.5, 0.5], atol=0.1)
     assert np.mean(curve[-5:]) > np.mean(curve[:5]) + 0.1
+
+
+def test_anchor_loss_holds_the_mean_near_its_targets_against_the_reward():
+    """An anchor at 0 pulls the learned means (best: +-0.5) in, the more the heavier it weighs."""
+    means = {}
+    for weight in (0.0, 0.3, 30.0):
+        _, policy = train_bandit(seed=0, rounds=30, anchor=weight)
+        with torch.no_grad():
+            means[weight] = policy.mean(torch.tensor([[-1.0], [1.0]]))[:, 0].abs().mean().item()
+    assert means[0.0] > 0.4
+    assert means[30.0] < 0.5 * means[0.0]
+    assert means[30.0] < means[0.3] < means[0.0]
 
 
 def test_ppo_is_reproducible_with_a_seed():

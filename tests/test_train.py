@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -148,7 +150,6 @@ def test_best_evaluated_planner_is_kept_and_survives_resume(tmp_path):
     resumed = Trainer(tiny(iterations=2, eval_every=1), tmp_path / "run", resume=True)
     assert resumed.best == trainer.best and resumed.best_planner_path() is not None
     shipped = ship_planner(resumed.best_planner_path(), tmp_path / "run", directory=tmp_path / "planners")
-    import json
     record = json.loads(shipped.with_suffix(".json").read_text())
     assert record["eval"]["iteration"] == expected
 
@@ -170,6 +171,19 @@ def test_train_command_runs_and_reports_errors_in_one_line(tmp_path):
     assert len((tmp_path / "cli" / "log.csv").read_text().splitlines()) == 3  # header + 2 iterations
     bad = runner.invoke(app, ["train", "--kinematics", "tank", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and len(bad.output.strip().splitlines()) == 1
+
+
+def test_pairwise_actor_trains_resumes_and_ships_as_pairwise(tmp_path):
+    settings = tiny(iterations=1, eval_every=1, arch="pairwise")
+    Trainer(settings, tmp_path / "run").run()
+    resumed = Trainer(tiny(iterations=2, eval_every=1, arch="pairwise"), tmp_path / "run", resume=True)
+    path = resumed.run()
+    planner = Planner.load(path)
+    assert planner.arch == "pairwise" and planner.metadata["training"]["iterations_done"] == 2
+    record = json.loads(ship_planner(path, tmp_path / "run", directory=tmp_path / "planners").with_suffix(".json").read_text())
+    assert record["arch"] == "pairwise" and "--arch pairwise" in record["command"]
+    with pytest.raises(TrainError, match="other settings"):
+        Trainer(tiny(iterations=3, eval_every=1), tmp_path / "run", resume=True)  # an MLP cannot resume it
 
 
 def test_actuation_latency_delays_commands_by_whole_periods():
@@ -266,15 +280,57 @@ def test_convention_also_engages_far_neighbours_on_a_collision_course():
     np.testing.assert_array_equal(convention_actions(at_goal, prior)[0, 5:], [1.0, -1.0, -1.0, -1.0, -1.0])
 
 
+def test_the_ego_course_ends_at_its_goal():
+    """A robot parked beyond the goal is not in the way; one crossing the goal after arrival is."""
+    from maru_fleet.navigation.planner import PAD_DISTANCE
+    from sim.train.prior import ConventionPrior, on_collision_course
+
+    prior = ConventionPrior(engage_gap=0.3, course_horizon=4.0, course_clearance=0.4, course_speed=0.8)
+    obs = np.zeros((1, 5 + 7 * 4), np.float32)
+    obs[0, 3:5] = (0.15, 1.0)  # the goal is 1.0 ahead: reached after 1.25 s
+    nb = obs[0, 5:].reshape(4, 7)
+    nb[0, [0, 4, 5]] = (2.0, 0.15, 1.7)                   # parked 1.0 beyond the goal
+    nb[1, [0, 1, 3, 4, 5]] = (1.0, -2.0, 0.8, 0.15, 1.9)  # crosses the goal at 2.5 s, after the ego arrived
+    nb[2, [0, 1, 3, 4, 5]] = (1.0, -6.0, 0.8, 0.15, 5.8)  # crosses the goal at 7.5 s: beyond the horizon
+    nb[3, 5] = PAD_DISTANCE
+    np.testing.assert_array_equal(on_collision_course(obs, prior)[0], [False, True, False, False])
+    farther = obs.copy()
+    farther[0, 4] = 3.0  # with the goal beyond it, the parked robot is in the way
+    assert on_collision_course(farther, prior)[0, 0]
+
+
+def test_convention_keeps_the_side_a_neighbour_passes_on_and_breaks_ties_counter_clockwise():
+    from sim.train.prior import ConventionPrior, convention_actions, passing_side
+
+    prior = ConventionPrior(engage_gap=3.0, side_band=0.3, course_speed=0.8)
+    obs = np.zeros((1, 5 + 7 * 5), np.float32)
+    obs[0, 3:5] = (0.15, 4.0)  # the ego heads for +x
+    nb = obs[0, 5:].reshape(5, 7)
+    nb[:, 4] = 0.15
+    nb[0, :2] = (2.0, 1.0)    # parked to the left of the course: its bearing turns counter-clockwise
+    nb[1, :2] = (2.0, -1.0)   # to the right: clockwise
+    nb[2, :2] = (2.0, 0.1)    # nearly dead ahead: a tie
+    nb[3, :2] = (2.0, -0.1)
+    nb[4, :4] = (2.0, 1.0, 0.8, 0.0)  # to the left, moving alongside at the ego's speed: no relative motion
+    np.testing.assert_array_equal(passing_side(obs, prior)[0], [1.0, -1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(convention_actions(obs, prior)[0, :5], [0.3, -0.3, 0.3, 0.3, 0.3])
+    every_one = prior.model_copy(update={"side_band": 0.0})
+    np.testing.assert_array_equal(passing_side(obs, every_one)[0], [1.0] * 5)
+
+
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 
     prior = ConventionPrior(episodes=4, steps=300)
-    trainer = Trainer(tiny(iterations=1, prior=prior), tmp_path / "run")
+    trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={"anchor": 0.5})), tmp_path / "run")
     trainer.run()
     first, second = trainer.rows[0], trainer.rows[1]
     assert first["iteration"] == 0 and first["agent_episodes"] == 0 and "eval_crossing_success" in first
-    assert second["iteration"] == 1 and "train_success" in second
+    assert second["iteration"] == 1 and "train_success" in second and second["anchor_loss"] > 0.0
+    record = json.loads(ship_planner(trainer.best_planner_path(), trainer.out, directory=tmp_path / "planners")
+                        .with_suffix(".json").read_text())
+    assert "--convention-prior" in record["command"] and "--convention-fit-steps 300" in record["command"]
+    assert "--convention-anchor 0.5" in record["command"]
     judge = JudgeSettings.for_kinematics("holonomic")
     obs = convention_observations(prior, "holonomic", 3, judge, 0.15, seed=123)  # unseen episodes
     fitted = Trainer(tiny(iterations=1, prior=prior), tmp_path / "fit")

@@ -15,6 +15,9 @@ def train(
         None, help="PPO iterations: one batch rollout and one update each [default 40; with --resume, as saved]"
     ),
     episodes: int = typer.Option(48, "--episodes-per-rollout", help="Random episodes simulated together per rollout"),
+    arch: str = typer.Option(
+        "mlp", help="actor: mlp (the published network) or pairwise (one shared network per neighbour, any fleet size)"
+    ),
     seed: int = typer.Option(0, help="same seed and settings give the same curve"),
     out: Path = typer.Option(None, help="run directory (default runs/train-KIN-nN-sSEED)"),
     resume: bool = typer.Option(
@@ -35,6 +38,16 @@ def train(
     ),
     convention_clearance: float = typer.Option(
         0.5, help="convention: a course passing closer than this surface gap is a collision course"
+    ),
+    convention_side_band: float = typer.Option(
+        0.0, help="convention: courses missing the ego by more than this keep their side; nearer ones go counter-clockwise "
+        "(0: all counter-clockwise)",
+    ),
+    convention_fit_steps: int = typer.Option(
+        400, help="convention: Adam steps of the actor's fit (more follow the rule more closely on unseen geometry)"
+    ),
+    convention_anchor: float = typer.Option(
+        0.0, help="convention: weight of its imitation loss kept in every PPO update, so PPO deviates only where it pays"
     ),
     log_std_init: float = typer.Option(-0.5, help="initial log standard deviation of the policy (before the tanh)"),
     eval_every: int = typer.Option(5, help="iterations between held-out evaluations"),
@@ -68,6 +81,7 @@ def train(
             settings = TrainSettings(
                 kinematics=kinematics,
                 robots=robots,
+                arch=arch,
                 seed=seed,
                 iterations=iterations or 40,
                 episodes_per_rollout=episodes,
@@ -76,7 +90,8 @@ def train(
                 domain_randomisation=domain_randomisation,
                 prior=ConventionPrior(
                     engage_gap=convention_near, course_horizon=convention_course,
-                    course_clearance=convention_clearance,
+                    course_clearance=convention_clearance, side_band=convention_side_band,
+                    steps=convention_fit_steps, anchor=convention_anchor,
                     course_speed=JudgeSettings.for_kinematics(kinematics).v_max,
                 ) if convention_prior else None,
                 log_std_init=log_std_init,

@@ -6,6 +6,13 @@ leaves them unchanged; neighbours are ordered nearest first, re-sorted at every 
 Planner's outputs are matched to neighbours by that order. Padded neighbours are encoded with
 radius 0 (real robots never have it) and a large distance, and sorted last.
 
+Two actor architectures share this file format. "mlp" is the published one: one tanh MLP from
+the whole observation to all 2M outputs. "pairwise" scores each neighbour with the same small
+network from the ego's features, that neighbour's features and the mean of all neighbours'
+embeddings, so it is the same function for every neighbour slot and any number of neighbours:
+what it learns about one encounter holds for every slot (a fitted convention then generalises
+from Random to Crossing), and one Planner serves any fleet size.
+
 Inference is plain numpy (matrix products of the torch actor's weights) so agent processes do
 not import torch; ``PlannerNet`` (the torch actor for training) lives in ``planner_net`` and is
 re-exported here lazily.
@@ -14,6 +21,7 @@ re-exported here lazily.
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +31,8 @@ from maru_fleet.navigation.robots import robot_model
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
 from maru_fleet.navigation.winding import wrap_angle
 
+log = logging.getLogger(__name__)
+
 SELF_FEATURES = 5
 NEIGHBOUR_FEATURES = 7
 PAD_DISTANCE = 10.0  # distance feature of a padded neighbour: further than any table
@@ -30,6 +40,10 @@ PLANNERS_DIR = Path(__file__).with_name("planners")
 PLANNER_FORMAT = 1
 HIDDEN_GAIN = float(np.sqrt(2.0))
 OUTPUT_GAIN = 0.01
+ARCHITECTURES = ("mlp", "pairwise")
+PAIRWISE_HIDDEN = 64
+PAIR_FEATURES = SELF_FEATURES + NEIGHBOUR_FEATURES  # one neighbour's input to the pairwise actor
+PAIRWISE_EMBED_LAYERS = 2  # of its 4 layers: 2 embed each neighbour, 2 score it with the fleet's mean
 
 
 class PlannerUnavailable(RuntimeError):
@@ -126,8 +140,13 @@ class Planner:
         self.trained = bool(trained)
 
     @property
-    def n_neighbours(self) -> int:
-        return self.weights[-1].shape[1] // 2
+    def arch(self) -> str:
+        return str(self.metadata.get("arch", "mlp"))
+
+    @property
+    def n_neighbours(self) -> int | None:
+        """Neighbours the Planner was built for; None for a pairwise one, which takes any number."""
+        return None if self.arch == "pairwise" else self.weights[-1].shape[1] // 2
 
     @property
     def label(self) -> str:
@@ -136,9 +155,30 @@ class Planner:
     def mean(self, obs: np.ndarray) -> np.ndarray:
         """Pre-tanh action mean (B, 2M)."""
         x = np.asarray(obs, dtype=np.float64)
+        if self.arch == "pairwise":
+            return self._pairwise_mean(x)
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             x = np.tanh(x @ w + b)
         return x @ self.weights[-1] + self.biases[-1]
+
+    def _pairwise_mean(self, obs: np.ndarray) -> np.ndarray:
+        """Embed each neighbour with the ego (2 layers), then score it beside the mean embedding (2 layers).
+
+        Concatenations are split into sums of matrix products, so the ego's and the mean's parts
+        are computed once per ego, not once per neighbour.
+        """
+        b = obs.shape[0]
+        m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
+        nb = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES)
+        (w0, w1, w2, w3), (b0, b1, b2, b3) = self.weights, self.biases
+        x = np.tanh(nb @ w0[SELF_FEATURES:] + (obs[:, :SELF_FEATURES] @ w0[:SELF_FEATURES] + b0)[:, None])
+        x = np.tanh(x @ w1 + b1)
+        real = (nb[..., 5] < PAD_DISTANCE / 2)[..., None]
+        context = (x * real).sum(axis=1) / np.maximum(real.sum(axis=1), 1)
+        h = x.shape[-1]
+        x = np.tanh(x @ w2[:h] + (context @ w2[h:] + b2)[:, None])
+        out = x @ w3 + b3  # (B, M, 2): target, alpha logit
+        return np.concatenate([out[..., 0], out[..., 1]], axis=-1)
 
     def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(targets (B, M) in [-1, 1], alphas (B, M) in [0, 1]) matched to neighbours by order."""
@@ -179,25 +219,57 @@ def _orthogonal(rng: np.random.Generator, fan_in: int, fan_out: int, gain: float
     return gain * q
 
 
-def untrained_planner(kinematics: str, n_agents: int, seed: int = 0) -> Planner:
+def layer_sizes(arch: str, n_agents: int) -> list[tuple[int, int]]:
+    """(fan_in, fan_out) of each linear layer of the actor."""
+    if arch == "pairwise":
+        h = PAIRWISE_HIDDEN
+        return [(PAIR_FEATURES, h), (h, h), (2 * h, h), (h, 2)]
+    if arch != "mlp":
+        raise ValueError(f"unknown planner architecture {arch!r}; use one of {', '.join(ARCHITECTURES)}")
+    m, h = n_agents - 1, hidden_size(n_agents)
+    sizes = [observation_size(m), h, 2 * h, h, 2 * m]
+    return list(zip(sizes[:-1], sizes[1:]))
+
+
+def untrained_planner(kinematics: str, n_agents: int, seed: int = 0, arch: str = "mlp") -> Planner:
     """A randomly initialised Planner, explicitly labelled untrained."""
     robot_model(kinematics)
-    m = n_agents - 1
-    h = hidden_size(n_agents)
-    sizes = [observation_size(m), h, 2 * h, h, 2 * m]
+    sizes = layer_sizes(arch, n_agents)
     rng = np.random.default_rng(seed)
-    gains = [HIDDEN_GAIN] * 3 + [OUTPUT_GAIN]
-    weights = [_orthogonal(rng, i, o, g) for i, o, g in zip(sizes[:-1], sizes[1:], gains)]
-    biases = [np.zeros(o) for o in sizes[1:]]
-    meta = {"kinematics": kinematics, "n_agents": n_agents, "hidden": h, "training": None,
+    gains = [HIDDEN_GAIN] * (len(sizes) - 1) + [OUTPUT_GAIN]
+    weights = [_orthogonal(rng, i, o, g) for (i, o), g in zip(sizes, gains)]
+    biases = [np.zeros(o) for _, o in sizes]
+    meta = {"kinematics": kinematics, "n_agents": n_agents, "arch": arch, "hidden": sizes[0][1], "training": None,
             "init_seed": seed}
-    return Planner(weights, biases, np.zeros(2 * m), meta, trained=False)
+    return Planner(weights, biases, np.zeros(2 * (n_agents - 1)), meta, trained=False)
+
+
+def _nearest_pairwise(kinematics: str, n_agents: int, directory: Path) -> Planner | None:
+    """The shipped pairwise Planner of the nearest fleet size (ties: the larger), if any."""
+    sizes = []
+    for path in Path(directory).glob(f"{kinematics}-n*.npz"):
+        size = path.stem.rsplit("-n", 1)[1]
+        if size.isdigit():
+            sizes.append(int(size))
+    for size in sorted(sizes, key=lambda k: (abs(k - n_agents), -k)):
+        planner = Planner.load(Path(directory) / planner_filename(kinematics, size))
+        if planner.arch == "pairwise" and planner.metadata.get("kinematics") == kinematics:
+            log.warning("no planner trained for %s N=%d; using the pairwise one for N=%d", kinematics, n_agents, size)
+            return planner
+    return None
 
 
 def load_planner(kinematics: str, n_agents: int, directory: Path = PLANNERS_DIR) -> Planner:
-    """The shipped trained Planner for this setting, or PlannerUnavailable saying what to do."""
+    """The shipped trained Planner for this setting, or PlannerUnavailable saying what to do.
+
+    Without a file for this N, a pairwise Planner of the nearest N stands in: it scores every
+    neighbour with the same network, so it plans for any number of them.
+    """
     path = Path(directory) / planner_filename(kinematics, n_agents)
     if not path.exists():
+        stand_in = _nearest_pairwise(kinematics, n_agents, directory)
+        if stand_in is not None:
+            return stand_in
         raise PlannerUnavailable(
             f"no trained planner for {kinematics} N={n_agents} (looked for {path}); "
             "run `maru train` for this setting or pass --allow-untrained"

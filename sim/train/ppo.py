@@ -40,6 +40,10 @@ class Policy(Protocol):
         """(log_prob (B,), entropy (B,)) of the stored pre-squash actions under the current weights."""
         ...
 
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        """Pre-squash action mean (B, n_act), what an anchor loss pulls towards its targets."""
+        ...
+
 
 def orthogonal_init(module: nn.Module, gain: float = float(np.sqrt(2.0)), last_gain: float = 1.0) -> None:
     """Orthogonal weights and zero biases, the usual PPO initialisation."""
@@ -104,6 +108,7 @@ class Batch:
     log_prob: torch.Tensor  # (D,) at collection
     advantage: torch.Tensor  # (D,)
     returns: torch.Tensor  # (D,)
+    anchor: torch.Tensor | None = None  # (D, n_act) pre-squash targets the mean is kept near, if any
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -119,13 +124,20 @@ class PPO:
         self.params = list(actor.parameters()) + list(critic.parameters())
         self.optimiser = torch.optim.Adam(self.params, lr=config.lr, eps=1e-5)
 
-    def update(self, batch: Batch, generator: torch.Generator) -> dict[str, float]:
-        """Run the configured epochs of minibatch updates; returns mean losses and diagnostics."""
+    def update(self, batch: Batch, generator: torch.Generator, anchor_weight: float = 0.0) -> dict[str, float]:
+        """Run the configured epochs of minibatch updates; returns mean losses and diagnostics.
+
+        With ``batch.anchor`` and a positive weight, the loss also holds the actor's mean near
+        those targets (MSE), so PPO improves on a prior where it pays without forgetting it elsewhere.
+        """
         cfg = self.config
         n = len(batch)
         adv = batch.advantage
         adv = (adv - adv.mean()) / (adv.std() + 1e-8) if n > 1 else adv * 0.0
+        anchored = batch.anchor is not None and anchor_weight > 0.0
         sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
+        if anchored:
+            sums["anchor_loss"] = 0.0
         count = 0
         for _ in range(cfg.epochs):
             perm = torch.randperm(n, generator=generator)
@@ -140,6 +152,10 @@ class PPO:
                 value_loss = 0.5 * (self.critic(batch.critic_obs[idx]) - batch.returns[idx]).pow(2).mean()
                 ent = entropy.mean()
                 loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * ent
+                if anchored:
+                    anchor_loss = (self.actor.mean(batch.obs[idx]) - batch.anchor[idx]).pow(2).mean()  # type: ignore[index]
+                    loss = loss + anchor_weight * anchor_loss
+                    sums["anchor_loss"] += float(anchor_loss.detach())
                 self.optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm)

@@ -7,6 +7,11 @@ collision course: Crossing then flows like a roundabout from the first step), an
 already turns it into decisive passing (N = 9 Crossing: 97% with it, 90% for Vanilla MPC). The
 actor is first fitted to it by regression on observations from Random episodes, so PPO starts
 from a Planner that breaks symmetry and learns, on Random instances only, when to deviate.
+
+Two refinements: with a side band, a neighbour whose course clearly passes on one side keeps
+that side (only near-ties go counter-clockwise), which saves the long way round on Random; with
+an anchor, every PPO update keeps the fit's loss as a term, so PPO fixes what the rule gets
+wrong on Random without forgetting the convention on encounters Random rarely shows.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import NEIGHBOUR_FEATURES, PAD_DISTANCE, SELF_FEATURES, actions_to_plan
-from maru_fleet.navigation.planner_net import PlannerNet
+from maru_fleet.navigation.planner_net import PairwisePlannerNet, PlannerNet
 from sim.batch import BatchSimulator, StepRecord
 from sim.instances import generate
 from sim.judge import JudgeSettings
@@ -43,31 +48,77 @@ class ConventionPrior(BaseModel):
     )
     course_clearance: float = Field(0.5, gt=0.0, description="a course passing closer than this (surface gap) is a collision course")
     course_speed: float = Field(0.8, gt=0.0, description="the ego's intended speed towards its goal when courses are projected")
+    side_band: float = Field(
+        0.0, ge=0.0,
+        description="neighbours whose course misses the ego by more than this (centres) keep the side they pass on; "
+        "nearer ties are passed counter-clockwise (0: every one counter-clockwise)",
+    )
     episodes: int = Field(64, ge=1, description="Random episodes whose observations the actor is fitted on")
     steps: int = Field(400, ge=1, description="Adam steps of the fit")
     lr: float = Field(1e-3, gt=0.0)
     squash: float = Field(0.9, gt=0.0, lt=1.0, description="regression targets are atanh of actions clipped to +-this")
+    anchor: float = Field(
+        0.0, ge=0.0, description="weight of the fit's loss kept in every PPO update (0: the fit is only the start)"
+    )
+
+
+def _closest_approach(rel: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, time) of the closest approach of rel + vel t over t in [lo, hi] (complex arrays)."""
+    speed2 = np.abs(vel) ** 2
+    free = -(rel * np.conj(vel)).real / np.where(speed2 > 1e-12, speed2, 1.0)
+    t = np.clip(np.where(speed2 > 1e-12, free, lo), lo, hi)
+    return np.abs(rel + vel * t), t
 
 
 def on_collision_course(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     """(B, M) neighbours whose straight course passes the ego within the clearance, soon.
 
     The ego is projected at its intended speed towards its goal (+x of the frame), not its
-    current velocity, so robots at rest at the start of an episode already see who is coming.
+    current velocity, so robots at rest at the start of an episode already see who is coming;
+    it stops at its goal, so a robot parked beyond the goal is not in its way (projecting past
+    the goal made egos orbit their goals, engaged with robots they would never reach), while a
+    robot that will cross the goal after the ego has arrived is.
     """
     b = obs.shape[0]
     m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
     feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES).astype(np.float64)
     rel = feat[..., 0] + 1j * feat[..., 1]
+    v_nb = feat[..., 2] + 1j * feat[..., 3]
+    goal_distance = obs[:, _GOAL_DISTANCE].astype(np.float64)
+    ego_speed = np.where(goal_distance > _AT_GOAL, prior.course_speed, 0.0)
+    arrive = np.minimum(np.where(ego_speed > 0.0, goal_distance / prior.course_speed, 0.0), prior.course_horizon)
+    lo, mid, hi = np.zeros((b, 1)), arrive[:, None], np.full((b, 1), prior.course_horizon)
+    moving_miss, moving_t = _closest_approach(rel, v_nb - ego_speed[:, None], lo, mid)
+    waiting_miss, waiting_t = _closest_approach(rel - (ego_speed * arrive)[:, None], v_nb, mid, hi)
+    clear = feat[..., _RADIUS] + obs[:, _EGO_RADIUS, None] + prior.course_clearance
+    on_way = (moving_t > 0.0) & (moving_t < mid) & (moving_miss < clear)
+    at_goal = (waiting_t > mid) & (waiting_t < hi) & (waiting_miss < clear)
+    real = feat[..., _GAP] < PAD_DISTANCE / 2
+    return real & (on_way | at_goal)
+
+
+def passing_side(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
+    """(B, M) +1 where a neighbour is to be passed counter-clockwise, -1 clockwise.
+
+    The side is the one the relative course already takes (the sign of its angular motion, the
+    ego projected towards its goal), so egos are not sent round the long way; courses closer than
+    the band are ties and go counter-clockwise, which keeps symmetric encounters (Crossing)
+    flowing like a roundabout. Both robots of a pair see the same relative motion, so they agree.
+    """
+    b = obs.shape[0]
+    m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
+    if prior.side_band <= 0.0:
+        return np.ones((b, m))
+    feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES).astype(np.float64)
+    rel = feat[..., 0] + 1j * feat[..., 1]
     ego_speed = np.where(obs[:, _GOAL_DISTANCE] > _AT_GOAL, prior.course_speed, 0.0)
     closing = feat[..., 2] + 1j * feat[..., 3] - ego_speed[:, None]
-    speed2 = np.abs(closing) ** 2
-    moving = speed2 > 1e-6
-    t_closest = np.where(moving, -(rel * np.conj(closing)).real / np.where(moving, speed2, 1.0), np.inf)
-    miss = np.abs(rel + closing * np.where(moving, np.clip(t_closest, 0.0, None), 0.0))
-    miss_gap = miss - feat[..., _RADIUS] - obs[:, _EGO_RADIUS, None]
-    real = feat[..., _GAP] < PAD_DISTANCE / 2
-    return real & (t_closest > 0.0) & (t_closest < prior.course_horizon) & (miss_gap < prior.course_clearance)
+    spin = (np.conj(rel) * closing).imag
+    speed = np.abs(closing)
+    still = speed < 1e-3
+    miss = np.abs(spin) / np.where(still, 1.0, speed)
+    tie = still | (miss < prior.side_band)
+    return np.where(tie | (spin > 0.0), 1.0, -1.0)
 
 
 def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
@@ -79,7 +130,8 @@ def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     if prior.course_horizon > 0.0:
         close = close | on_collision_course(obs, prior)
     engaged = close & (feat[..., _AHEAD] > -prior.behind)
-    return np.concatenate([np.full((b, m), prior.target), np.where(engaged, 1.0, -1.0)], axis=1)
+    targets = prior.target * passing_side(obs, prior)
+    return np.concatenate([targets, np.where(engaged, 1.0, -1.0)], axis=1)
 
 
 class ConventionPlanner:
@@ -115,12 +167,17 @@ def convention_observations(
     return np.concatenate(seen).astype(np.float32)
 
 
-def imitate(net: PlannerNet, obs: np.ndarray, prior: ConventionPrior, generator: torch.Generator) -> float:
+def convention_targets(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
+    """(B, 2M) float32 regression targets for the actor's pre-tanh mean: atanh of the clipped convention."""
+    clipped = np.clip(convention_actions(obs, prior), -prior.squash, prior.squash)
+    return np.arctanh(clipped).astype(np.float32)
+
+
+def imitate(net: PlannerNet | PairwisePlannerNet, obs: np.ndarray, prior: ConventionPrior, generator: torch.Generator) -> float:
     """Fit the actor's mean to the convention (MSE before the tanh); returns the final loss."""
     x = torch.from_numpy(obs)
-    clipped = np.clip(convention_actions(obs, prior), -prior.squash, prior.squash)
-    y = torch.from_numpy(np.arctanh(clipped).astype(np.float32))
-    optimiser = torch.optim.Adam(net.mlp.parameters(), lr=prior.lr)
+    y = torch.from_numpy(convention_targets(obs, prior))
+    optimiser = torch.optim.Adam(net.mean_parameters(), lr=prior.lr)
     batch = min(1024, len(x))
     loss = torch.zeros(())
     for _ in range(prior.steps):

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from maru_fleet.navigation.planner import actions_to_plan
-from maru_fleet.navigation.planner_net import PlannerNet
+from maru_fleet.navigation.planner_net import PairwisePlannerNet, PlannerNet
 from sim.batch import StepRecord
 from sim.judge import COLLISION, TIMEOUT
 from sim.train.critic_features import critic_features, critic_size
@@ -27,7 +27,7 @@ from sim.train.ppo import Batch, Critic, gae
 class SamplingActor:
     """PlanSource for training: samples the TanhNormal and remembers (obs, pre-tanh action, log-prob)."""
 
-    def __init__(self, net: PlannerNet) -> None:
+    def __init__(self, net: PlannerNet | PairwisePlannerNet) -> None:
         self.net = net
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
@@ -43,13 +43,16 @@ class SamplingActor:
 class PlannerPolicy(torch.nn.Module):
     """The PPO view of PlannerNet: log-probabilities of stored pre-tanh actions and entropy."""
 
-    def __init__(self, net: PlannerNet) -> None:
+    def __init__(self, net: PlannerNet | PairwisePlannerNet) -> None:
         super().__init__()
         self.net = net
 
     def evaluate(self, obs: torch.Tensor, raw_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         dist = self.net.distribution(obs)
         return dist._log_prob_pre_tanh(raw_action), dist.entropy()
+
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs)
 
 
 @dataclass

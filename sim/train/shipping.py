@@ -8,8 +8,10 @@ from pathlib import Path
 
 from maru_fleet.navigation.planner import PLANNERS_DIR, Planner, planner_filename
 from sim.train.logbook import read_rows
+from sim.train.prior import ConventionPrior
 
 MAX_BYTES = 1_000_000
+DEFAULT_FIT_STEPS = ConventionPrior.model_fields["steps"].default
 
 
 def _convention_flags(prior: dict | None) -> list[str]:
@@ -19,6 +21,12 @@ def _convention_flags(prior: dict | None) -> list[str]:
     flags = ["--convention-prior", f"--convention-near {prior['engage_gap']}"]
     if prior.get("course_horizon"):
         flags += [f"--convention-course {prior['course_horizon']}", f"--convention-clearance {prior['course_clearance']}"]
+    if prior.get("side_band"):
+        flags.append(f"--convention-side-band {prior['side_band']}")
+    if prior.get("steps", DEFAULT_FIT_STEPS) != DEFAULT_FIT_STEPS:
+        flags.append(f"--convention-fit-steps {prior['steps']}")
+    if prior.get("anchor"):
+        flags.append(f"--convention-anchor {prior['anchor']}")
     return flags
 
 
@@ -43,6 +51,7 @@ def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_D
         "bytes": size,
         "kinematics": meta["kinematics"],
         "n_agents": meta["n_agents"],
+        "arch": planner.arch,
         "hidden": meta.get("hidden"),
         "training": meta.get("training"),
         "command": " ".join(
@@ -53,6 +62,7 @@ def ship_planner(planner_path: Path, run_dir: Path, directory: Path = PLANNERS_D
                 f"--eval-every {t['eval_every']} --eval-episodes {t['eval_episodes']}",
             ]
             + [f"--log-std-init {t['log_std_init']}"]
+            + ([f"--arch {t['arch']}"] if t.get("arch", "mlp") != "mlp" else [])
             + _convention_flags(t.get("prior"))
             + (["--domain-randomisation"] if t["domain_randomisation"] else [])
         ),

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import Planner, planner_filename
-from maru_fleet.navigation.planner_net import PlannerNet
+from maru_fleet.navigation.planner_net import actor_for
 from sim.batch import BatchSimulator, RewardSettings
 from sim.imperfections import ImperfectionConfig
 from sim.instances import generate
@@ -29,7 +29,7 @@ from sim.metrics import summarize
 from sim.train.critic_features import critic_size
 from sim.train.logbook import plot_curve, write_rows
 from sim.train.ppo import PPO, Critic, PPOConfig
-from sim.train.prior import ConventionPrior, convention_observations, imitate
+from sim.train.prior import ConventionPrior, convention_observations, convention_targets, imitate
 from sim.train.randomisation import ImperfectActuation, ImperfectObserver
 from sim.train.rollout import PlannerPolicy, RolloutRecorder, SamplingActor, to_batch
 
@@ -53,6 +53,7 @@ class TrainSettings(BaseModel):
 
     kinematics: Literal["holonomic", "diff-drive"]
     robots: int = Field(ge=2)
+    arch: Literal["mlp", "pairwise"] = Field("mlp", description="actor architecture (see maru_fleet.navigation.planner)")
     seed: int = 0
     iterations: int = Field(ge=1, description="PPO iterations (one rollout + update each)")
     episodes_per_rollout: int = Field(64, ge=1, description="episodes simulated together per rollout")
@@ -82,7 +83,7 @@ class Trainer:
         self.judge = JudgeSettings.for_kinematics(settings.kinematics)
         self.radius = 0.15 if settings.kinematics == "holonomic" else 0.20
         torch.manual_seed(_seed(settings.seed, 0, 1))
-        self.net = PlannerNet.for_setting(settings.robots, settings.log_std_init)
+        self.net = actor_for(settings.arch, settings.robots, settings.log_std_init)
         self.critic = Critic(critic_size(settings.robots), self.net.hidden)
         self.ppo = PPO(PlannerPolicy(self.net), self.critic, settings.ppo)
         self.rows: list[dict[str, float]] = []
@@ -221,7 +222,10 @@ class Trainer:
         result = sim.run(inst, seed=_seed(s.seed, it, 5))
         rollout = recorder.rollout()
         batch = to_batch(rollout, self.critic, s.ppo.gae_lambda)
-        stats = self.ppo.update(batch, torch.Generator().manual_seed(_seed(s.seed, it, 6)))
+        anchor = s.prior.anchor if s.prior is not None else 0.0
+        if anchor > 0.0:
+            batch.anchor = torch.from_numpy(convention_targets(batch.obs.numpy(), s.prior))  # type: ignore[arg-type]
+        stats = self.ppo.update(batch, torch.Generator().manual_seed(_seed(s.seed, it, 6)), anchor_weight=anchor)
         self.iteration += 1
         self.wall_s += time.perf_counter() - t0
         outcome = result.state.outcome
