@@ -63,25 +63,34 @@ def test_non_positive_counts(args: tuple[str, ...]) -> None:
 
 
 def test_wnum_without_trained_planner_fails_clearly() -> None:
-    if (PLANNERS_DIR / planner_filename("holonomic", 11)).exists():
-        pytest.skip("a trained N = 11 planner is shipped")
+    if (PLANNERS_DIR / planner_filename("diff-drive", 5)).exists():
+        pytest.skip("a trained diff-drive N = 5 planner is shipped")
     _one_line_error(
-        _maru("--method", "wnum", "--instances", "random:1", "--robots", "11"), "--allow-untrained"
+        _maru("--method", "wnum", "--kinematics", "diff-drive", "--instances", "random:1", "--robots", "5"),
+        "--allow-untrained",
     )
+
+
+def test_wnum_for_an_untrained_fleet_size_uses_the_nearest_pairwise_planner() -> None:
+    """Holonomic N = 4 has no Planner of its own; the shipped pairwise N = 5 one plans for it."""
+    proc = _maru("--method", "wnum", "--instances", "crossing:2", "--robots", "4")
+    assert proc.returncode == 0, proc.stderr
+    assert "UNTRAINED" not in proc.stdout
+    assert "N=4" in proc.stderr and "N=5" in proc.stderr
 
 
 def test_json_and_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "r.json", tmp_path / "e.png"
     proc = _maru(
-        "--method", "wnum", "--allow-untrained", "--instances", "crossing:3", "--robots", "4",
-        "--seed", "4", "--json", str(out), "--plot", str(png), "--plot-episode", "1",
+        "--method", "wnum", "--allow-untrained", "--kinematics", "diff-drive", "--instances", "crossing:3",
+        "--robots", "4", "--seed", "4", "--json", str(out), "--plot", str(png), "--plot-episode", "1",
     )
     assert proc.returncode == 0, proc.stderr
     assert "UNTRAINED" in proc.stdout
     data = json.loads(out.read_text())
     assert {"method", "kinematics", "robots", "episodes", "summary", "planner"} <= set(data)
     assert (data["method"], data["kinematics"], data["robots"], data["planner"]) == (
-        "wnum", "holonomic", 4, "untrained",
+        "wnum", "diff-drive", 4, "untrained",
     )
     assert len(data["episodes"]) == 3
     for i, ep in enumerate(data["episodes"]):
