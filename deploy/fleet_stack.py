@@ -179,5 +179,6 @@ class Fleet:
         time.sleep(0.2)
         self.supervisor.close()
         self._closed.set()
+        self._estop_thread.join()  # it may be mid-publish: the bus must outlive it
         self.bus.close()
         log.info("fleet stopped; logs in %s", self.supervisor.log_dir)
