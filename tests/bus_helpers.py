@@ -20,9 +20,10 @@ import os
 import queue
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Self
 
 _CONTEXT = multiprocessing.get_context("spawn")
 DEFAULT_TIMEOUT_S = 15.0
@@ -50,6 +51,41 @@ def wait_until(predicate: Callable[[], Any], timeout: float = DEFAULT_TIMEOUT_S,
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
         time.sleep(0.01)
+
+
+class Feeder:
+    """Calls `tick` every `period` seconds on a background thread while its with-block runs.
+
+    The fake senders of the tests (a simulation's clock and reports, camera frames, floods of
+    refused payloads) differ only in what one tick sends.
+    """
+
+    period = 0.05
+    join_s = 2.0
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def tick(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what the ticks used, once the thread has stopped (nothing by default)."""
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.tick()
+            self._stop.wait(self.period)
+
+    def __enter__(self) -> Self:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(self.join_s)
+        self.close()
 
 
 class BusProcess:

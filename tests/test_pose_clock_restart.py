@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 
+from bus_helpers import Feeder
 from driver_helpers import fleet_network, wait_for
 from maru_fleet.clock import FleetClock
 from maru_fleet.messages import Clock, FleetSnapshot, RobotStatus
@@ -21,16 +22,17 @@ PX_PER_UNIT = 100.0  # the default projector calibration
 SPEED = 4.0
 
 
-class Simulation:
+class Simulation(Feeder):
     """Publishes a --speed 4 clock and robot 1's reports at x; `restart` puts both back in time."""
 
+    period = 0.02
+
     def __init__(self, bus) -> None:
+        super().__init__()
         self._clock = bus.publisher(bus.keys.clock, Clock)
         self._status = bus.publisher(bus.keys.status(1), RobotStatus)
         self._lock = threading.Lock()
         self._base_t, self._base_wall, self.x = 1000.0, time.monotonic(), 0.5
-        self.stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
     def now(self) -> float:
         with self._lock:
@@ -40,21 +42,11 @@ class Simulation:
         with self._lock:
             self._base_t, self._base_wall, self.x = t, time.monotonic(), x
 
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            t = self.now()
-            self._clock.put(Clock(t=t, speed=SPEED))
-            self._status.put(RobotStatus(robot_id=1, x_px=round(self.x * PX_PER_UNIT), y_px=0, heading_deg=0,
-                                         battery_mv=3900, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=t))
-            self.stop.wait(0.02)
-
-    def __enter__(self) -> Simulation:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop.set()
-        self._thread.join(2)
+    def tick(self) -> None:
+        t = self.now()
+        self._clock.put(Clock(t=t, speed=SPEED))
+        self._status.put(RobotStatus(robot_id=1, x_px=round(self.x * PX_PER_UNIT), y_px=0, heading_deg=0,
+                                     battery_mv=3900, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=t))
 
 
 def test_a_restarted_simulation_clock_shows_robots_where_they_are_now() -> None:

@@ -9,6 +9,7 @@ import time
 import pytest
 
 from calibration.table import TableHomography
+from bus_helpers import Feeder
 from driver_helpers import fleet_network, wait_for
 from maru_fleet.clock import FleetClock
 from maru_fleet.messages import CameraDetections, FleetSnapshot, Marker, RobotStatus
@@ -30,40 +31,29 @@ def marker_at(marker_id: int, x: float, y: float) -> Marker:
     return Marker(marker_id=marker_id, corners=tuple((cx * PX_PER_UNIT, cy * PX_PER_UNIT) for cx, cy in corners))
 
 
-class Feeds:
+class Feeds(Feeder):
     """Robot 1's pattern reports (20 Hz) and the camera's frames (10 Hz), each switchable."""
 
     def __init__(self, bus, clock: FleetClock, camera_offset: float) -> None:
+        super().__init__()
         self.clock = clock
         self.pattern_on = threading.Event()
         self.pattern_on.set()
         self.camera_offset = camera_offset
-        self.stop = threading.Event()
+        self._k = 0
         self.resumed_at: float | None = None
         self._status = bus.publisher(bus.keys.status(1), RobotStatus)
         self._camera = bus.publisher(bus.keys.detections("top"), CameraDetections)
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def _run(self) -> None:
-        k = 0
-        while not self.stop.is_set():
-            t = self.clock.now()
-            x = 0.5 + 0.01 * k  # slowly moving in +x
-            if self.pattern_on.is_set():
-                self._status.put(RobotStatus(robot_id=1, x_px=round(x * PX_PER_UNIT), y_px=0, heading_deg=0,
-                                             battery_mv=3900, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=t))
-            if k % 2 == 0:
-                self._camera.put(CameraDetections(camera="top", t=t, markers=[marker_at(1, x + self.camera_offset, 0.0)]))
-            k += 1
-            self.stop.wait(0.05)
-
-    def __enter__(self) -> Feeds:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.stop.set()
-        self._thread.join(2)
+    def tick(self) -> None:
+        t = self.clock.now()
+        x = 0.5 + 0.01 * self._k  # slowly moving in +x
+        if self.pattern_on.is_set():
+            self._status.put(RobotStatus(robot_id=1, x_px=round(x * PX_PER_UNIT), y_px=0, heading_deg=0,
+                                         battery_mv=3900, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=t))
+        if self._k % 2 == 0:
+            self._camera.put(CameraDetections(camera="top", t=t, markers=[marker_at(1, x + self.camera_offset, 0.0)]))
+        self._k += 1
 
 
 class Snapshots:

@@ -7,7 +7,6 @@ stranger on the fleet's router while an episode runs and after it ends.
 from __future__ import annotations
 
 import re
-import threading
 import time
 
 import numpy as np
@@ -15,6 +14,7 @@ import pytest
 import zenoh
 
 from bad_payloads import KINDS, bad_payloads, fleet_topics
+from bus_helpers import Feeder
 from fault_helpers import SimStack, drop_lines, moving, record
 from maru_fleet.bus import BusConfig
 
@@ -24,35 +24,30 @@ START = np.array([[-1.0, 1.0], [0.0, 1.0], [1.0, 1.0]])
 GOALS = START * [1, -1]
 ROUND_S = 0.05
 OVERSIZED_EVERY = 20  # rounds; each oversized payload is 1.2 MB
-class Flood:
+class Flood(Feeder):
     """A stranger's session putting every bad kind on every topic, round after round."""
 
+    period = ROUND_S
+    join_s = 5.0
+
     def __init__(self, stack: SimStack) -> None:
+        super().__init__()
         config = BusConfig(prefix=stack.lab.prefix, connect=(stack.endpoint,)).to_zenoh()
         self.session = zenoh.open(config)
         self.payloads = {key: bad_payloads(model) for key, model in fleet_topics(stack.bus.keys, stack.lab.robot_ids).items()}
         self.sent = dict.fromkeys(KINDS, 0)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._rounds = 0
 
-    def _run(self) -> None:
-        rounds = 0
-        while not self._stop.wait(ROUND_S):
-            for key, kinds in self.payloads.items():
-                for kind, data in kinds.items():
-                    if kind == "oversized" and rounds % OVERSIZED_EVERY:
-                        continue
-                    self.session.put(key, data)
-                    self.sent[kind] += 1
-            rounds += 1
+    def tick(self) -> None:
+        for key, kinds in self.payloads.items():
+            for kind, data in kinds.items():
+                if kind == "oversized" and self._rounds % OVERSIZED_EVERY:
+                    continue
+                self.session.put(key, data)
+                self.sent[kind] += 1
+        self._rounds += 1
 
-    def __enter__(self) -> Flood:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+    def close(self) -> None:
         self.session.close()
 
 

@@ -23,14 +23,13 @@ import json
 import random
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
 
-from bus_helpers import sample_messages
+from bus_helpers import Feeder, sample_messages
 from bad_payloads import KINDS, bad_payloads, fleet_topics
 from fault_helpers import record, sim_fault_lab
 from maru_fleet.bus import Bus, BusConfig
@@ -121,32 +120,26 @@ class Stranger:
         self.session.close()
 
 
-class FleetTraffic:
+class FleetTraffic(Feeder):
     """Snapshots at 10 Hz and one report per robot, as the pose server and driver send them."""
 
+    period = 0.1
+
     def __init__(self, bus: Bus, robot_ids: list[int]) -> None:
+        super().__init__()
         self.bus, self.robot_ids = bus, robot_ids
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._seq = 0
+        self._status = sample_messages()[RobotStatus]
 
-    def _run(self) -> None:
-        seq = 0
-        status = sample_messages()[RobotStatus]
-        while not self._stop.wait(0.1):
-            robots = [RobotState(robot_id=r, x=0.01 * seq, y=float(r), vx=0.1, vy=0.0, heading=0.0, radius=0.15, age=0.0)
-                      for r in self.robot_ids]
-            self.bus.publish(self.bus.keys.fleet_states, FleetSnapshot(t=0.1 * seq, seq=seq, robots=robots), block=False)
-            for r in self.robot_ids:
-                self.bus.publish(self.bus.keys.status(r), status.model_copy(update={"robot_id": r, "t": 0.1 * seq}), block=False)
-            seq += 1
-
-    def __enter__(self) -> FleetTraffic:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
+    def tick(self) -> None:
+        seq = self._seq
+        robots = [RobotState(robot_id=r, x=0.01 * seq, y=float(r), vx=0.1, vy=0.0, heading=0.0, radius=0.15, age=0.0)
+                  for r in self.robot_ids]
+        self.bus.publish(self.bus.keys.fleet_states, FleetSnapshot(t=0.1 * seq, seq=seq, robots=robots), block=False)
+        for r in self.robot_ids:
+            self.bus.publish(self.bus.keys.status(r), self._status.model_copy(update={"robot_id": r, "t": 0.1 * seq}),
+                             block=False)
+        self._seq += 1
 
 
 def test_session_process_memory_stays_flat_through_repeated_garbage_bursts(tmp_path: Path) -> None:
