@@ -9,7 +9,8 @@ Prints, per instance file: our WNumMPC, the published WNumMPC (read from
 published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes,
 and which of the issue's targets hold. The diff-drive file runs twice: ideal, and with the
 simulated driver's imperfections (noise, quantisation, dropouts, one period of latency,
-wheel mismatch). Baseline results are cached under --cache, keyed by file, method and setting.
+wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results are
+cached under --cache, keyed by file, method, setting and the simulation's code.
 """
 
 from __future__ import annotations
@@ -63,6 +64,15 @@ def mcnemar(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if only_a + only_b == 0 else float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
 
 
+def simulation_digest() -> bytes:
+    """Hash of the code a result depends on, so a cached baseline never outlives a change to it."""
+    digest = hashlib.sha1()
+    for path in sorted([*(ROOT / "sim").rglob("*.py"), *(ROOT / "maru_fleet" / "navigation").glob("*.py"),
+                        ROOT / "maru_fleet" / "agent_core.py"]):
+        digest.update(path.read_bytes())
+    return digest.digest()
+
+
 def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes: int | None,
             planner: Planner | None) -> dict:
     judge = JudgeSettings.for_kinematics(kinematics)
@@ -75,7 +85,7 @@ def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes:
     if imperfect:
         cfg = ImperfectionConfig()
         observer = ImperfectObserver(cfg, inst.episodes, inst.robots, judge.dt, seed=11, randomise=False)
-        nav = ImperfectActuation(nav, cfg, kinematics, seed=12, latency=(1,))
+        nav = ImperfectActuation(nav, cfg, kinematics, seed=12, latency=(1,), observer=observer)
     t0 = time.perf_counter()
     result = BatchSimulator(nav, kinematics, judge, observer=observer).run(inst, seed=0)
     s = summarize(judge, inst.starts, inst.goals, result.state)
@@ -105,6 +115,7 @@ def main() -> int:
         return 2
     published = published_table(bench / "README.md")
     args.cache.mkdir(parents=True, exist_ok=True)
+    code = simulation_digest()
     out: dict[str, dict] = {}
     for name, kin, n, imperfect in SETS:
         if args.only and not any(name.startswith(p) for p in args.only):
@@ -114,7 +125,7 @@ def main() -> int:
         for method in args.methods:
             planner = None
             weights = default_weights(method, kin, n, name=PUBLISHED)  # the paper's baselines
-            digest = hashlib.sha1(json.dumps(weights.model_dump(), sort_keys=True).encode())
+            digest = hashlib.sha1(json.dumps(weights.model_dump(), sort_keys=True).encode() + code)
             if method == "wnum":
                 planner = (Planner.load(args.planner_dir / planner_filename(kin, n)) if args.planner_dir
                            else load_planner(kin, n))

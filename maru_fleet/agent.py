@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.wheels import DEFAULT_WHEELS, WheelModel
-from maru_fleet.agent_core import AgentCore, Outcome, TimedPlanner
+from maru_fleet.agent_core import STALE_AFTER_S, AgentCore, Outcome, TimedPlanner
 from maru_fleet.clock import FleetClock
 from maru_fleet.estop import estop_request
 from maru_fleet.messages import EStop, FleetSnapshot, Goal, Plan, WheelCommand
@@ -38,7 +38,7 @@ class AgentSettings:
     method: str = "auto"  # auto: wnum when trained weights exist, else vanilla
     fleet_size: int = 7
     period: float = 0.1
-    stale_after: float = 0.3
+    stale_after: float = STALE_AFTER_S
     goal_tolerance: float = 0.30
     table: tuple[float, float, float, float] | None = (-4.0, 3.6, -2.6, 2.6)
     wheels: Path | None = None

@@ -19,6 +19,8 @@ from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
 if TYPE_CHECKING:
     from maru_fleet.navigation.navigator import Decision, Navigator
 
+STALE_AFTER_S = 0.3  # an agent stops its robot once its own pose is older than this (fleet seconds)
+
 Reason = Literal["driving", "estop", "no-goal", "no-data", "stale", "lost", "tipped", "at-goal"]
 
 
@@ -103,7 +105,7 @@ class AgentCore:
     navigator: Navigator
     method_label: str
     wheels: WheelModel
-    stale_after: float = 0.3
+    stale_after: float = STALE_AFTER_S
     goal_tolerance: float = 0.30
     max_neighbours: int | None = None
     timed_planner: TimedPlanner | None = None

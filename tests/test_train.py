@@ -231,6 +231,26 @@ def test_observer_quantises_and_holds_poses_through_dropouts():
     np.testing.assert_allclose(second.pos, first.pos)
 
 
+def test_an_ego_whose_pose_is_stale_stops_and_is_seen_standing_as_the_live_agent_does():
+    pos = np.array([[[0.0, 0.0], [1.5, 0.0], [0.0, 1.5]]])
+    world = WorldState(pos, np.zeros_like(pos), np.zeros((1, 3)))
+    always = ImperfectionConfig(dropout_rate_hz=1e6, dropout_s=(5.0, 5.0), position_noise_px=0.0)
+    obs = ImperfectObserver(always, 1, 3, 0.1, seed=0, randomise=False, stale_after=0.3)
+    act = ImperfectActuation(make_navigator("vanilla", "holonomic", 3), ideal(), "holonomic", seed=0,
+                             latency=(0,), observer=obs)
+    act.reset(3, np.random.default_rng(0))
+    speeds, seen_speeds = [], []
+    for step in range(1, 7):
+        moving = WorldState(world.pos + 0.05 * step, np.full_like(pos, 0.5), world.heading)
+        seen = obs.observe(step, np.array([0]), moving)
+        ego, nb = world_to_batches(seen.pos, seen.vel, seen.heading, np.full((1, 3), 0.15), -pos)
+        speeds.append(np.abs(act.step(ego, nb).controls).max())
+        seen_speeds.append(np.abs(seen.vel).max())
+    assert all(s > 0.1 for s in speeds[:3])  # held for up to 0.3 s: still driving on the last pose
+    assert speeds[3:] == [0.0, 0.0, 0.0]  # older than the agent's stale limit: stopped
+    assert seen_speeds[3:] == [0.0, 0.0, 0.0]  # and seen by the others as standing where last seen
+
+
 def test_domain_randomised_training_runs(tmp_path):
     trainer = Trainer(tiny(kinematics="diff-drive", iterations=1, episodes_per_rollout=2, domain_randomisation=True,
                            eval_every=5), tmp_path / "dr")

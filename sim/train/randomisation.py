@@ -1,10 +1,11 @@
 """Sim-to-real imperfections for the batch simulator, as thin layers around it.
 
 `ImperfectObserver` (the simulator's Observer) degrades what the agents see: pixel noise and
-quantisation, heading noise and quantisation, pose dropouts (the last seen pose is held) and a
-velocity estimated from those observations. `ImperfectActuation` wraps the Navigator: its
-commands take effect one or two control periods late and go through each robot's mismatched
-wheels. Levels come from `sim.imperfections.ImperfectionConfig` (the simulated driver's); for
+quantisation, heading noise and quantisation, pose dropouts (the last seen pose is held; past
+the agent's stale limit it is held standing still, as the live agent holds it) and a velocity
+estimated from those observations. `ImperfectActuation` wraps the Navigator: its commands take
+effect one or two control periods late and go through each robot's mismatched wheels, and an
+ego whose own pose is past the stale limit is commanded to stop, as the live agent stops it. Levels come from `sim.imperfections.ImperfectionConfig` (the simulated driver's); for
 domain randomisation every episode draws its own noise level and latency within those ranges.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from calibration.wheels import DEFAULT_WHEELS
+from maru_fleet.agent_core import STALE_AFTER_S
 from sim.batch import WorldState, _keep_rows
 from sim.imperfections import (
     ImperfectionConfig,
@@ -31,10 +33,20 @@ class ImperfectObserver:
     """Observer for BatchSimulator: noisy, quantised, sometimes stale poses of E episodes."""
 
     def __init__(
-        self, cfg: ImperfectionConfig, episodes: int, robots: int, dt: float, seed: int, randomise: bool
+        self,
+        cfg: ImperfectionConfig,
+        episodes: int,
+        robots: int,
+        dt: float,
+        seed: int,
+        randomise: bool,
+        stale_after: float = STALE_AFTER_S,
     ) -> None:
         self.cfg = cfg
         self.dt = dt
+        self.stale_steps = int(round(stale_after / dt))  # held poses older than this many steps are stale
+        self.held = np.zeros((episodes, robots), dtype=np.intp)
+        self.stale_now = np.zeros(0, dtype=bool)  # (A*N,) the last observation's stale egos
         self.rng = np.random.default_rng(seed)
         scale = self.rng.uniform(0.0, 1.0, episodes) if randomise else np.ones(episodes)
         self.noise_scale = scale[:, None, None]  # per-episode noise level within the config's range
@@ -63,16 +75,29 @@ class ImperfectObserver:
             diff = (pos - self.last_pos[episodes]) / self.dt
             self.vel[episodes] = VELOCITY_SMOOTHING * diff + (1 - VELOCITY_SMOOTHING) * self.vel[episodes]
         self.last_pos[episodes], self.last_heading[episodes] = pos, heading
-        return WorldState(pos, self.vel[episodes].copy(), heading)
+        self.held[episodes] = np.where(stale, self.held[episodes] + 1, 0)
+        standing = self.held[episodes] > self.stale_steps
+        self.stale_now = standing.reshape(-1)
+        return WorldState(pos, np.where(standing[..., None], 0.0, self.vel[episodes]), heading)
 
 
 class ImperfectActuation:
-    """Navigator wrapper: commands arrive `latency` control periods late, through mismatched wheels."""
+    """Navigator wrapper: commands arrive `latency` control periods late, through mismatched wheels.
+
+    Given the run's `observer`, egos it holds stale are commanded to stop (the live agent's rule).
+    """
 
     def __init__(
-        self, navigator, cfg: ImperfectionConfig, kinematics: str, seed: int, latency: tuple[int, ...]
+        self,
+        navigator,
+        cfg: ImperfectionConfig,
+        kinematics: str,
+        seed: int,
+        latency: tuple[int, ...],
+        observer: ImperfectObserver | None = None,
     ) -> None:
         self.navigator = navigator
+        self.observer = observer
         self.cfg = cfg
         self.kinematics = kinematics
         self.seed = seed
@@ -103,6 +128,8 @@ class ImperfectActuation:
 
     def step(self, ego, nb):
         decision = self.navigator.step(ego, nb)
+        if self.observer is not None:
+            decision.controls = np.where(self.observer.stale_now[:, None], 0.0, decision.controls)
         self.queue = np.roll(self.queue, 1, axis=0)
         self.queue[0] = decision.controls
         u = self.queue[self.latency, np.arange(self.queue.shape[1])]

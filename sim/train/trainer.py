@@ -141,7 +141,9 @@ class Trainer:
         if s.domain_randomisation:
             cfg = ImperfectionConfig()
             observer = ImperfectObserver(cfg, episodes, s.robots, self.judge.dt, _seed(seed, 1), randomise=True)
-            navigator = ImperfectActuation(navigator, cfg, s.kinematics, _seed(seed, 2), latency=(1, 2))
+            navigator = ImperfectActuation(
+                navigator, cfg, s.kinematics, _seed(seed, 2), latency=(1, 2), observer=observer
+            )
         return BatchSimulator(
             navigator, s.kinematics, self.judge, planning_radius=self.radius,
             observer=observer, rewards=RewardSettings(radius=self.radius),
