@@ -4,7 +4,8 @@
 
 Runs every holonomic file (N = 3, 5, 7, 9; Random and Crossing) and maru-n7-continuous.npy
 (diff-drive) with the authors' weights (the "published" configurations in
-maru_fleet/navigation/weights.json, whatever a setting's default) and prints a Markdown table
+maru_fleet/navigation/weights.json, whatever a setting's default) and the published code's MPC
+rollout (it runs on past the goal; ours stops there), and prints a Markdown table
 of ours beside the published numbers read from ../shared/benchmarks/README.md.
 """
 
@@ -68,7 +69,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED)
+            report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED, published_rollout=True)
             wall = time.perf_counter() - t0
             s = report.summary
             pub = published.get((n, kind), {}).get(COLUMNS[method], "?")
@@ -83,7 +84,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "diff-drive", inst, weights_name=PUBLISHED)
+            report = evaluate(method, "diff-drive", inst, weights_name=PUBLISHED, published_rollout=True)
             wall = time.perf_counter() - t0
             s = report.summary
             first = report.episodes[:20]

@@ -6,10 +6,14 @@ import numpy as np
 import pytest
 
 from maru_fleet.navigation import costs
-from maru_fleet.navigation.controller import Controller, CostWeights
+from maru_fleet.navigation.controller import Controller, CostWeights, hold_at_goal
+from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
 from maru_fleet.navigation.winding import winding_number
+from sim.batch import BatchSimulator
+from sim.instances import Instances
+from sim.judge import SUCCESS, TIMEOUT, JudgeSettings
 
 
 def _ego(pos=(0.0, 0.0), vel=(0.0, 0.0), heading=0.0, goal=(3.0, 0.0)) -> EgoBatch:
@@ -236,3 +240,30 @@ def test_argmin_ties_take_the_first_candidate() -> None:
     nb = NeighbourBatch.empty(1, 2)
     ev = Controller(HOLONOMIC, CostWeights(goal=1.0, obstacle=1.0), "vanilla").evaluate(ego, nb)
     assert ev.best[0] == np.flatnonzero(ev.total[0] == ev.total[0].min())[0]
+
+
+def test_rollouts_hold_still_from_where_they_first_come_within_the_goal_tolerance() -> None:
+    steps = np.arange(1, 6)[None, :, None] * np.array([0.1, 0.2, 0.0])[None, None, :] + 0j  # 3 candidates along x
+    held = hold_at_goal(steps, np.zeros(1, complex), np.array([0.3 + 0j]), tolerance=0.15, reach=1.0)
+    np.testing.assert_allclose(held[0, :, 0], [0.1, 0.2, 0.2, 0.2, 0.2])  # within at step 2 (0.1 away), then held
+    np.testing.assert_allclose(held[0, :, 1], [0.2, 0.2, 0.2, 0.2, 0.2])  # within from step 1
+    np.testing.assert_allclose(held[0, :, 2], 0.0)  # standing still, never within: unchanged
+    far = hold_at_goal(steps, np.zeros(1, complex), np.array([5.0 + 0j]), tolerance=0.15, reach=1.0)
+    np.testing.assert_array_equal(far, steps)
+
+
+def test_a_robot_parked_past_the_goal_no_longer_holds_the_ego_off_it() -> None:
+    """The published rollout runs on past the goal to the candidate's far aim point, so the
+    parked robot's density beyond the goal is charged to every candidate that reaches it."""
+    goal, parked = np.zeros(2), np.array([[0.7, 0.4], [1.0, 0.0]])
+    starts = np.array([[[-1.0, 0.0], p] for p in parked])
+    goals = np.array([[goal, p] for p in parked])
+    judge = JudgeSettings.for_kinematics("holonomic")
+    runs = {}
+    for stops in (False, True):
+        nav = make_navigator("vanilla", "holonomic", 2, weights=CostWeights(goal=2.67, obstacle=19.9),
+                             rollout_stops_at_goal=stops)
+        state = BatchSimulator(nav, "holonomic", judge).run(Instances(starts, goals, "random", "test")).state
+        runs[stops] = (state.outcome.tolist(), state.end_step.tolist())
+    assert runs[False][0] == [TIMEOUT, SUCCESS] and runs[True][0] == [SUCCESS, SUCCESS], runs
+    assert runs[True][1][0] < 20 and runs[True][1][1] < runs[False][1][1], runs  # 1 m in under 2 s; sooner

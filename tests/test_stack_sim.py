@@ -43,7 +43,8 @@ def test_continuous_session_five_robots(tmp_path: Path, fake_cradle: bool, speed
     results, logs = run_session(lab, tmp_path, episodes=episodes)
     verdicts = [(j.verdict, round(j.elapsed, 1), round(j.min_distance, 2), j.robot_times()) for j in results]
     # Five maru robots run Vanilla MPC (no diff-drive Planner for N = 5), which deadlocks in about
-    # 1-2% of these episodes under the driver's imperfections (14 of 1000 in the batch simulator), so
+    # 1% of these episodes under the driver's imperfections (11 of 1000 timed out, 1 collided, in
+    # the batch simulator with those imperfections and the agent's stale-pose stop), so
     # one timeout is the method's, not the stack's; anything else, or a second one, fails.
     outcomes = [v[0] for v in verdicts]
     assert len(outcomes) == episodes and set(outcomes) <= {"success", "timeout"}, verdicts

@@ -341,7 +341,7 @@ def test_convention_keeps_the_side_a_neighbour_passes_on_and_breaks_ties_counter
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 
-    prior = ConventionPrior(episodes=4, steps=300)
+    prior = ConventionPrior(episodes=8, steps=300, engage_gap=1.5)  # wide enough that many are engaged
     trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={"anchor": 0.5})), tmp_path / "run")
     trainer.run()
     first, second = trainer.rows[0], trainer.rows[1]
@@ -360,4 +360,6 @@ def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     want = convention_actions(obs, prior)
     assert fitted.planner().trained
     assert np.abs(targets - prior.target).max() < 0.15
-    assert ((alphas > 0.5) == (want[:, 2:] > 0)).mean() > 0.95
+    engaged = want[:, 2:] > 0
+    assert engaged.mean() > 0.1  # both kinds are common, so neither constant answer passes below
+    assert (alphas[engaged] > 0.5).mean() > 0.5 and (alphas[~engaged] < 0.5).mean() > 0.9

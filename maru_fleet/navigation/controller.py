@@ -26,6 +26,30 @@ WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
 FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
 
 
+def hold_at_goal(traj: np.ndarray, start: np.ndarray, goal: np.ndarray, tolerance: float, reach: float) -> np.ndarray:
+    """Rolled-out positions (B, H, C) held where each first comes within ``tolerance`` of ``goal`` (B,).
+
+    An ego stops once it is that close to its goal, so its rollout should too: otherwise a
+    candidate that reaches the goal is charged for the neighbours beyond it that it would pass
+    on the way to its far aim point, and an ego can dither short of its goal, held off by a
+    robot parked a metre past it. Egos farther from the goal than ``reach`` (the most a rollout
+    travels) plus the tolerance are left as they are without looking at their rollouts.
+    """
+    near = np.flatnonzero(np.abs(start - goal) < tolerance + reach)
+    if near.size == 0:
+        return traj
+    sub = traj[near]
+    within = np.abs(sub - goal[near, None, None]) < tolerance
+    reached = np.logical_or.accumulate(within, axis=1)
+    if not reached[:, -1].any():
+        return traj
+    c = traj.shape[2]
+    first = sub[np.arange(near.size)[:, None], within.argmax(axis=1), np.arange(c)]  # (b, C)
+    held = traj.copy()
+    held[near] = np.where(reached, first[:, None, :], sub)
+    return held
+
+
 def goal_norm(horizon_s: float) -> float:
     """1 / (2 / T)^2 with T the horizon in seconds (the published code's normalisation)."""
     return 1.0 / (2.0 / horizon_s) ** 2
@@ -66,7 +90,9 @@ class Controller:
         dt: float = 0.1,
         table: tuple[float, float, float, float] | None = None,
         predictor: Predictor | None = None,
+        stop_within: float | None = None,
     ) -> None:
+        """``stop_within``: rollouts hold still once this close to the goal (None: the published rollout)."""
         if mode not in MPC_MODES:
             raise ValueError(f"unknown MPC mode {mode!r}; use one of {', '.join(MPC_MODES)}")
         self.model = model
@@ -76,6 +102,8 @@ class Controller:
         self.dt = dt
         self.table = table
         self.predictor = predictor or ConstantVelocityPredictor()
+        self.stop_within = stop_within
+        self._reach = model.max_speed * horizon * dt  # no rollout travels farther
         self.candidates = model.candidates()
         self._rollout = model.prepare(self.candidates, horizon, dt)
         self._goal_w = weights.goal * goal_norm(horizon * dt)
@@ -92,6 +120,9 @@ class Controller:
     ) -> Evaluation:
         """All cost terms (B, C) and the chosen controls; targets/alphas are (B, M) per nb slot."""
         traj = self._rollout.positions(ego)
+        if self.stop_within is not None:
+            traj = hold_at_goal(traj, costs.as_complex(ego.pos), costs.as_complex(ego.goal), self.stop_within,
+                                self._reach)
         predicted = self.predictor.predict(nb, self.horizon, self.dt)  # (B, M, H, 2)
         # (B, H, M): a view when the predictor works step-major, as the constant-velocity one does
         nb_traj = costs.as_complex(predicted.transpose(0, 2, 1, 3))

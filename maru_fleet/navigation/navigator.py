@@ -54,6 +54,11 @@ class NavConfig(BaseModel):
     horizon: int = Field(default=10, ge=1)
     dt: float = Field(default=0.1, gt=0.0)
     table: tuple[float, float, float, float] | None = None
+    rollout_stops_at_goal: bool = Field(
+        default=True,
+        description="the MPC rollout holds the ego still within goal_tolerance, as it then stops; "
+        "False: the published rollout, which runs on to the candidate's far aim point",
+    )
 
 
 @dataclass
@@ -77,7 +82,8 @@ class Navigator:
         self._orca = None
         if config.method in MPC_MODES:
             self.controller = Controller(
-                self.model, config.weights, config.method, config.horizon, config.dt, config.table
+                self.model, config.weights, config.method, config.horizon, config.dt, config.table,
+                stop_within=config.goal_tolerance if config.rollout_stops_at_goal else None,
             )
         else:
             from maru_fleet.navigation.orca import OrcaPolicy
