@@ -44,16 +44,18 @@ def make_navigator(
     weights_name: str | None = None,
     weights_path: Path | None = None,
     published_rollout: bool = False,
+    planner_path: Path | None = None,
 ) -> NavigatorSetup:
     """The Navigator for a method with its planner and cost weights.
 
     The weights are `weights` when given, else the weights.json configuration `weights_name`
     (the setting's default when None) from `weights_path` (the shipped file when None).
     `published_rollout` runs the published code's MPC rollout, which does not stop at the goal.
+    `planner_path` is a wnum Planner file to run instead of the shipped one.
     """
     from maru_fleet.navigation import navigator as nav
     from maru_fleet.navigation import presets
-    from maru_fleet.navigation.planner import PlannerUnavailable
+    from maru_fleet.navigation.planner import Planner, PlannerUnavailable
 
     if method not in METHODS:
         raise EvaluationError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
@@ -78,9 +80,25 @@ def make_navigator(
     overrides["weights"] = weights
     if method == "orca":
         weights_source, weights_name = "none (ORCA via pyrvo has no cost weights)", None
+    planner = None
+    if planner_path is not None:
+        if method != "wnum":
+            raise EvaluationError(f"--planner is for --method wnum only, not {method}")
+        try:
+            planner = Planner.load(planner_path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise EvaluationError(f"cannot load planner {planner_path}: {exc}") from None
+        made_for = planner.metadata.get("kinematics")
+        if made_for not in (None, kinematics):
+            raise EvaluationError(f"{planner_path} is a {made_for} planner: pass --kinematics {made_for}")
+        if planner.n_neighbours not in (None, robots - 1):
+            raise EvaluationError(
+                f"{planner_path} plans for N={planner.n_neighbours + 1} only (an MLP): pass --robots "
+                f"{planner.n_neighbours + 1}, or train a pairwise one (--arch pairwise) for any N"
+            )
     try:
         navigator = nav.make_navigator(
-            method, kinematics, robots, allow_untrained=allow_untrained, **overrides
+            method, kinematics, robots, planner=planner, allow_untrained=allow_untrained, **overrides
         )
     except PlannerUnavailable as exc:
         raise EvaluationError(str(exc)) from None
@@ -89,7 +107,10 @@ def make_navigator(
     source = None
     if trained is not None:
         meta = getattr(navigator.planner, "metadata", {})
-        source = str(meta.get("training") or "shipped planner") if trained else "random initialisation"
+        if planner_path is not None:
+            source = str(planner_path)
+        else:
+            source = str(meta.get("training") or "shipped planner") if trained else "random initialisation"
     return NavigatorSetup(navigator, weights_source or "given", weights_name, label, source)
 
 
@@ -136,12 +157,13 @@ def evaluate(
     weights_name: str | None = None,
     weights_path: Path | None = None,
     published_rollout: bool = False,
+    planner_path: Path | None = None,
 ) -> EvalReport:
     """Run every episode of `instances` with one method and judge them (weights, rollout: make_navigator)."""
     judge = judge or JudgeSettings.for_kinematics(kinematics)
     setup = make_navigator(
         method, kinematics, instances.robots, judge, allow_untrained, weights, weights_source,
-        weights_name, weights_path, published_rollout,
+        weights_name, weights_path, published_rollout, planner_path,
     )
     sim = BatchSimulator(setup.navigator, kinematics, judge)
     result = sim.run(instances, seed=seed, progress=progress)

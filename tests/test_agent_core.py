@@ -11,6 +11,7 @@ import pytest
 from maru_fleet.agent import AgentError, AgentSettings, build_core
 from maru_fleet.agent_core import snapshot_batches
 from maru_fleet.messages import FleetSnapshot, Goal, RobotState
+from maru_fleet.navigation.planner import untrained_planner
 
 
 def robot(rid: int, x: float, y: float, age: float = 0.0, lost: bool = False, tipped: bool = False, heading: float = 0.0) -> RobotState:
@@ -58,10 +59,11 @@ def test_stop_rules_and_driving() -> None:
     assert turning.wheels.right < turning.wheels.left  # goal to its right: turn clockwise
 
 
-def test_wnum_without_weights_needs_allow_untrained() -> None:
+def test_wnum_with_untrained_weights_needs_allow_untrained(tmp_path) -> None:
+    weights = untrained_planner("diff-drive", 3).save(tmp_path / "untrained.npz")
     with pytest.raises(AgentError, match="trained planner"):
-        build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3))
-    core = build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, allow_untrained=True))
+        build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, planner=weights))
+    core = build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, planner=weights, allow_untrained=True))
     assert "UNTRAINED" in core.method_label
     core.set_goal(Goal(robot_id=1, episode_id=0, x=1.5, y=0.0, t=0.0))
     out = core.decide(fleet(0.0, robot(1, 0.0, 0.0), robot(2, 0.7, 0.1)), 0.0, False)

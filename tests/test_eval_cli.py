@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from weights_helpers import published_weights_file
 
-from maru_fleet.navigation.planner import PLANNERS_DIR, planner_filename
+from maru_fleet.navigation.planner import PLANNERS_DIR, planner_filename, untrained_planner
 
 
 def _maru(*args: str) -> subprocess.CompletedProcess[str]:
@@ -62,13 +62,29 @@ def test_non_positive_counts(args: tuple[str, ...]) -> None:
     _one_line_error(_maru("--method", "vanilla", *args), "positive")
 
 
-def test_wnum_without_trained_planner_fails_clearly() -> None:
-    if (PLANNERS_DIR / planner_filename("diff-drive", 5)).exists():
-        pytest.skip("a trained diff-drive N = 5 planner is shipped")
+def test_wnum_with_an_untrained_planner_file_fails_clearly(tmp_path: Path) -> None:
+    path = untrained_planner("diff-drive", 5).save(tmp_path / "untrained.npz")
     _one_line_error(
-        _maru("--method", "wnum", "--kinematics", "diff-drive", "--instances", "random:1", "--robots", "5"),
+        _maru("--method", "wnum", "--kinematics", "diff-drive", "--instances", "random:1", "--robots", "5",
+              "--planner", str(path)),
         "--allow-untrained",
     )
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (("--method", "vanilla", "--robots", "5"), "--method wnum only"),
+        (("--method", "wnum", "--robots", "4"), "pass --robots 5"),
+        (("--method", "wnum", "--robots", "5", "--kinematics", "holonomic"), "pass --kinematics diff-drive"),
+    ],
+    ids=["not-wnum", "mlp-other-size", "other-kinematics"],
+)
+def test_a_planner_file_that_does_not_fit_the_setting_fails_clearly(tmp_path: Path, args, fragment) -> None:
+    path = untrained_planner("diff-drive", 5, arch="mlp").save(tmp_path / "mlp.npz")
+    proc = _maru(*args, "--instances", "random:1", "--planner", str(path), "--allow-untrained",
+                 *(() if "--kinematics" in args else ("--kinematics", "diff-drive")))
+    _one_line_error(proc, fragment)
 
 
 def test_wnum_for_an_untrained_fleet_size_uses_the_nearest_pairwise_planner() -> None:
@@ -81,9 +97,11 @@ def test_wnum_for_an_untrained_fleet_size_uses_the_nearest_pairwise_planner() ->
 
 def test_json_and_plot(tmp_path: Path) -> None:
     out, png = tmp_path / "r.json", tmp_path / "e.png"
+    planner = untrained_planner("diff-drive", 4).save(tmp_path / "untrained.npz")
     proc = _maru(
         "--method", "wnum", "--allow-untrained", "--kinematics", "diff-drive", "--instances", "crossing:3",
         "--robots", "4", "--seed", "4", "--json", str(out), "--plot", str(png), "--plot-episode", "1",
+        "--planner", str(planner),
     )
     assert proc.returncode == 0, proc.stderr
     assert "UNTRAINED" in proc.stdout

@@ -28,6 +28,9 @@ def register(app: typer.Typer) -> None:
         json_out: Optional[Path] = typer.Option(None, "--json", help="write per-episode results here"),
         plot: Optional[Path] = typer.Option(None, help="draw one episode's trajectories to this PNG"),
         plot_episode: int = typer.Option(0, help="which episode --plot draws"),
+        planner: Optional[Path] = typer.Option(
+            None, help="wnum: a Planner file (from maru train) instead of the shipped one for this setting"
+        ),
         allow_untrained: bool = typer.Option(
             False, help="run wnum with an untrained planner when none is shipped (labelled UNTRAINED)"
         ),
@@ -72,7 +75,7 @@ def register(app: typer.Typer) -> None:
                 report = evaluate(
                     method, kinematics, inst, seed=seed, judge=judge, allow_untrained=allow_untrained,
                     progress=lambda k: bar.advance(task, k), weights_name=weights,
-                    weights_path=weights_file,
+                    weights_path=weights_file, planner_path=planner,
                 )
         except EvaluationError as exc:
             _fail(str(exc))
