@@ -42,10 +42,10 @@ def test_continuous_session_five_robots(tmp_path: Path, fake_cradle: bool, speed
     lab = sim_lab(5, speed=speed, fake_cradle=fake_cradle)
     results, logs = run_session(lab, tmp_path, episodes=episodes)
     verdicts = [(j.verdict, round(j.elapsed, 1), round(j.min_distance, 2), j.robot_times()) for j in results]
-    # Five maru robots run Vanilla MPC (no diff-drive Planner for N = 5), which deadlocks in about
-    # 1% of these episodes under the driver's imperfections (11 of 1000 timed out, 1 collided, in
-    # the batch simulator with those imperfections and the agent's stale-pose stop), so
-    # one timeout is the method's, not the stack's; anything else, or a second one, fails.
+    # Five maru robots run WNumMPC with the N = 7 Planner standing in, which stalls in about 1% of
+    # such episodes under the driver's imperfections (9 of 1000 timed out, none collided, in the
+    # batch simulator with those imperfections; Vanilla MPC: 11 and 1), so one timeout is the
+    # method's, not the stack's; anything else, or a second one, fails.
     outcomes = [v[0] for v in verdicts]
     assert len(outcomes) == episodes and set(outcomes) <= {"success", "timeout"}, verdicts
     assert outcomes.count("success") >= episodes - 1, verdicts
