@@ -252,6 +252,23 @@ def test_rollouts_hold_still_from_where_they_first_come_within_the_goal_toleranc
     np.testing.assert_array_equal(far, steps)
 
 
+@pytest.mark.parametrize("model", [HOLONOMIC, DIFF_DRIVE], ids=["holonomic", "diff-drive"])
+def test_no_rollout_travels_beyond_the_controllers_bound(model) -> None:
+    """hold_at_goal skips egos farther from their goal than this bound, so it must hold."""
+    rng = np.random.default_rng(5)
+    b = 64
+    speed = rng.uniform(0.0, model.max_speed, b) * np.exp(1j * rng.uniform(-np.pi, np.pi, b))
+    ego = EgoBatch(
+        pos=rng.uniform(-2, 2, (b, 2)), vel=np.stack([speed.real, speed.imag], 1),
+        heading=rng.uniform(-np.pi, np.pi, b), radius=np.full(b, 0.15), goal=rng.uniform(-2, 2, (b, 2)),
+    )
+    ctl = Controller(model, CostWeights(goal=1.0, obstacle=1.0), "vanilla")
+    traj = ctl._rollout.positions(ego)
+    travel = np.abs(traj - costs.as_complex(ego.pos)[:, None, None]).max(axis=(1, 2))
+    bound = ctl.travel_bound(ego)
+    assert np.all(travel <= bound) and (bound - travel).min() < 0.5 * bound.min()  # holds, and is not loose
+
+
 def test_a_robot_parked_past_the_goal_no_longer_holds_the_ego_off_it() -> None:
     """The published rollout runs on past the goal to the candidate's far aim point, so the
     parked robot's density beyond the goal is charged to every candidate that reaches it."""

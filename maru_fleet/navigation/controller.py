@@ -26,16 +26,18 @@ WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
 FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
 
 
-def hold_at_goal(traj: np.ndarray, start: np.ndarray, goal: np.ndarray, tolerance: float, reach: float) -> np.ndarray:
+def hold_at_goal(
+    traj: np.ndarray, start: np.ndarray, goal: np.ndarray, tolerance: float, reach: np.ndarray | float
+) -> np.ndarray:
     """Rolled-out positions (B, H, C) held where each first comes within ``tolerance`` of ``goal`` (B,).
 
     An ego stops once it is that close to its goal, so its rollout should too: otherwise a
     candidate that reaches the goal is charged for the neighbours beyond it that it would pass
     on the way to its far aim point, and an ego can dither short of its goal, held off by a
-    robot parked a metre past it. Egos farther from the goal than ``reach`` (the most a rollout
-    travels) plus the tolerance are left as they are without looking at their rollouts.
+    robot parked a metre past it. Egos farther from the goal than ``reach`` (B,) (a bound on how
+    far their rollouts travel) plus the tolerance are left as they are without looking at them.
     """
-    near = np.flatnonzero(np.abs(start - goal) < tolerance + reach)
+    near = np.flatnonzero(np.abs(start - goal) < reach + tolerance)
     if near.size == 0:
         return traj
     sub = traj[near]
@@ -103,13 +105,19 @@ class Controller:
         self.table = table
         self.predictor = predictor or ConstantVelocityPredictor()
         self.stop_within = stop_within
-        self._reach = model.max_speed * horizon * dt  # no rollout travels farther
+        self._horizon_s = horizon * dt
         self.candidates = model.candidates()
         self._rollout = model.prepare(self.candidates, horizon, dt)
         self._goal_w = weights.goal * goal_norm(horizon * dt)
         self._obs_w = weights.obstacle * OBSTACLE_NORM
         self._wind_w = weights.winding * WINDING_NORM
         self._freeze_goal = FREEZE_GOAL[model.name]
+
+    def travel_bound(self, ego: EgoBatch) -> np.ndarray:
+        """(B,) a distance no candidate's rollout goes beyond: the holonomic rollout keeps the
+        current velocity and ramps the command in (T |v| + 0.55 T u_max at H = 10), the
+        diff-drive one drives at most at its top speed."""
+        return self._horizon_s * (np.abs(costs.as_complex(ego.vel)) + self.model.max_speed)
 
     def evaluate(
         self,
@@ -121,8 +129,9 @@ class Controller:
         """All cost terms (B, C) and the chosen controls; targets/alphas are (B, M) per nb slot."""
         traj = self._rollout.positions(ego)
         if self.stop_within is not None:
-            traj = hold_at_goal(traj, costs.as_complex(ego.pos), costs.as_complex(ego.goal), self.stop_within,
-                                self._reach)
+            traj = hold_at_goal(
+                traj, costs.as_complex(ego.pos), costs.as_complex(ego.goal), self.stop_within, self.travel_bound(ego)
+            )
         predicted = self.predictor.predict(nb, self.horizon, self.dt)  # (B, M, H, 2)
         # (B, H, M): a view when the predictor works step-major, as the constant-velocity one does
         nb_traj = costs.as_complex(predicted.transpose(0, 2, 1, 3))
