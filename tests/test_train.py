@@ -342,7 +342,7 @@ def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 
     prior = ConventionPrior(episodes=8, steps=300, engage_gap=1.5)  # wide enough that many are engaged
-    trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={"anchor": 0.5})), tmp_path / "run")
+    trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={"anchor": 0.5, "target": 0.35})), tmp_path / "run")
     trainer.run()
     first, second = trainer.rows[0], trainer.rows[1]
     assert first["iteration"] == 0 and first["agent_episodes"] == 0 and "eval_crossing_success" in first
@@ -350,7 +350,7 @@ def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     record = json.loads(ship_planner(trainer.best_planner_path(), trainer.out, directory=tmp_path / "planners")
                         .with_suffix(".json").read_text())
     assert "--convention-prior" in record["command"] and "--convention-fit-steps 300" in record["command"]
-    assert "--convention-anchor 0.5" in record["command"]
+    assert "--convention-anchor 0.5" in record["command"] and "--convention-target 0.35" in record["command"]
     judge = JudgeSettings.for_kinematics("holonomic")
     obs = convention_observations(prior, "holonomic", 3, judge, 0.15, seed=123)  # unseen episodes
     fitted = Trainer(tiny(iterations=1, prior=prior), tmp_path / "fit")

@@ -30,6 +30,9 @@ def train(
         False, "--convention-prior",
         help="first fit the actor to the passing convention (close neighbours ahead passed counter-clockwise), then PPO",
     ),
+    convention_target: float = typer.Option(
+        0.3, help="convention: target winding number (turns) of every engaged neighbour; larger passes more decisively"
+    ),
     convention_near: float = typer.Option(
         0.8, help="convention: engage neighbours ahead closer than this surface gap"
     ),
@@ -89,7 +92,7 @@ def train(
                 eval_episodes=eval_episodes,
                 domain_randomisation=domain_randomisation,
                 prior=ConventionPrior(
-                    engage_gap=convention_near, course_horizon=convention_course,
+                    target=convention_target, engage_gap=convention_near, course_horizon=convention_course,
                     course_clearance=convention_clearance, side_band=convention_side_band,
                     steps=convention_fit_steps, anchor=convention_anchor,
                     course_speed=JudgeSettings.for_kinematics(kinematics).v_max,

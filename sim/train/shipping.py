@@ -12,6 +12,7 @@ from sim.train.prior import ConventionPrior
 
 MAX_BYTES = 1_000_000
 DEFAULT_FIT_STEPS = ConventionPrior.model_fields["steps"].default
+DEFAULT_TARGET = ConventionPrior.model_fields["target"].default
 
 
 def _convention_flags(prior: dict | None) -> list[str]:
@@ -19,6 +20,8 @@ def _convention_flags(prior: dict | None) -> list[str]:
     if not prior:
         return []
     flags = ["--convention-prior", f"--convention-near {prior['engage_gap']}"]
+    if prior.get("target", DEFAULT_TARGET) != DEFAULT_TARGET:
+        flags.append(f"--convention-target {prior['target']}")
     if prior.get("course_horizon"):
         flags += [f"--convention-course {prior['course_horizon']}", f"--convention-clearance {prior['course_clearance']}"]
     if prior.get("side_band"):
