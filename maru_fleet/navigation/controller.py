@@ -40,15 +40,19 @@ def hold_at_goal(
     near = np.flatnonzero(np.abs(start - goal) < reach + tolerance)
     if near.size == 0:
         return traj
-    sub = traj[near]
-    within = np.abs(sub - goal[near, None, None]) < tolerance
+    every = near.size == traj.shape[0]  # one ego, as an agent decides: no gather and scatter
+    sub = traj if every else traj[near]
+    within = np.abs(sub - (goal if every else goal[near])[:, None, None]) < tolerance
     reached = np.logical_or.accumulate(within, axis=1)
     if not reached[:, -1].any():
         return traj
     c = traj.shape[2]
     first = sub[np.arange(near.size)[:, None], within.argmax(axis=1), np.arange(c)]  # (b, C)
+    held_near = np.where(reached, first[:, None, :], sub)
+    if every:
+        return held_near
     held = traj.copy()
-    held[near] = np.where(reached, first[:, None, :], sub)
+    held[near] = held_near
     return held
 
 
