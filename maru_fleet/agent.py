@@ -51,10 +51,19 @@ class AgentSettings:
 
 def _planner(settings: AgentSettings) -> tuple[object | None, str]:
     """(planner, method) for auto or wnum: trained weights, or an untrained planner only when allowed."""
-    from maru_fleet.navigation.planner import Planner, PlannerUnavailable, load_planner, untrained_planner
+    from maru_fleet.navigation.planner import (
+        Planner,
+        PlannerUnavailable,
+        load_planner,
+        planner_mismatch,
+        untrained_planner,
+    )
 
     try:
         planner = Planner.load(settings.planner) if settings.planner else load_planner(KINEMATICS, settings.fleet_size)
+        why = planner_mismatch(planner, KINEMATICS, settings.fleet_size)
+        if why is not None:
+            raise AgentError(f"cannot use planner weights {settings.planner}: it {why}")
         if planner.trained:
             return planner, "wnum"
         reason = "the weights file is marked untrained"

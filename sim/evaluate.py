@@ -55,7 +55,7 @@ def make_navigator(
     """
     from maru_fleet.navigation import navigator as nav
     from maru_fleet.navigation import presets
-    from maru_fleet.navigation.planner import Planner, PlannerUnavailable
+    from maru_fleet.navigation.planner import Planner, PlannerUnavailable, planner_mismatch
 
     if method not in METHODS:
         raise EvaluationError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
@@ -88,14 +88,9 @@ def make_navigator(
             planner = Planner.load(planner_path)
         except (OSError, ValueError, KeyError) as exc:
             raise EvaluationError(f"cannot load planner {planner_path}: {exc}") from None
-        made_for = planner.metadata.get("kinematics")
-        if made_for not in (None, kinematics):
-            raise EvaluationError(f"{planner_path} is a {made_for} planner: pass --kinematics {made_for}")
-        if planner.n_neighbours not in (None, robots - 1):
-            raise EvaluationError(
-                f"{planner_path} plans for N={planner.n_neighbours + 1} only (an MLP): pass --robots "
-                f"{planner.n_neighbours + 1}, or train a pairwise one (--arch pairwise) for any N"
-            )
+        why = planner_mismatch(planner, kinematics, robots)
+        if why is not None:
+            raise EvaluationError(f"{planner_path} {why}")
     try:
         navigator = nav.make_navigator(
             method, kinematics, robots, planner=planner, allow_untrained=allow_untrained, **overrides

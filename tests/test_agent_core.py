@@ -70,6 +70,19 @@ def test_wnum_with_untrained_weights_needs_allow_untrained(tmp_path) -> None:
     assert "UNTRAINED" in out.plan.method and len(out.plan.targets) == 1
 
 
+def test_a_planner_file_for_another_setting_is_refused_at_start(tmp_path) -> None:
+    other_size = untrained_planner("diff-drive", 5, arch="mlp").save(tmp_path / "n5.npz")
+    with pytest.raises(AgentError, match="N=5 only"):
+        build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, planner=other_size, allow_untrained=True))
+    holonomic = untrained_planner("holonomic", 3).save(tmp_path / "holonomic.npz")
+    with pytest.raises(AgentError, match="holonomic planner"):
+        build_core(AgentSettings(robot_id=1, method="wnum", fleet_size=3, planner=holonomic, allow_untrained=True))
+    pairwise = untrained_planner("diff-drive", 7, arch="pairwise").save(tmp_path / "pairwise.npz")
+    assert "UNTRAINED" in build_core(
+        AgentSettings(robot_id=1, method="wnum", fleet_size=3, planner=pairwise, allow_untrained=True)
+    ).method_label  # a pairwise Planner plans for any fleet size
+
+
 def test_agent_never_imports_torch() -> None:
     code = (
         "import sys; from maru_fleet.agent import AgentSettings, build_core; "

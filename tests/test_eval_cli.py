@@ -75,8 +75,8 @@ def test_wnum_with_an_untrained_planner_file_fails_clearly(tmp_path: Path) -> No
     ("args", "fragment"),
     [
         (("--method", "vanilla", "--robots", "5"), "--method wnum only"),
-        (("--method", "wnum", "--robots", "4"), "pass --robots 5"),
-        (("--method", "wnum", "--robots", "5", "--kinematics", "holonomic"), "pass --kinematics diff-drive"),
+        (("--method", "wnum", "--robots", "4"), "plans for N=5 only"),
+        (("--method", "wnum", "--robots", "5", "--kinematics", "holonomic"), "is a diff-drive planner"),
     ],
     ids=["not-wnum", "mlp-other-size", "other-kinematics"],
 )

@@ -259,6 +259,18 @@ def _nearest_pairwise(kinematics: str, n_agents: int, directory: Path) -> Planne
     return None
 
 
+def planner_mismatch(planner: Planner, kinematics: str, n_agents: int) -> str | None:
+    """Why ``planner`` cannot plan for this setting, or None: it was trained for the other
+    kinematics, or it is an MLP built for another fleet size (a pairwise one takes any)."""
+    made_for = planner.metadata.get("kinematics")
+    if made_for not in (None, kinematics):
+        return f"is a {made_for} planner, not for {kinematics}"
+    if planner.n_neighbours not in (None, n_agents - 1):
+        return (f"plans for N={planner.n_neighbours + 1} only (an MLP), not N={n_agents}; "
+                "a pairwise one (maru train --arch pairwise) plans for any N")
+    return None
+
+
 def load_planner(kinematics: str, n_agents: int, directory: Path = PLANNERS_DIR) -> Planner:
     """The shipped trained Planner for this setting, or PlannerUnavailable saying what to do.
 
