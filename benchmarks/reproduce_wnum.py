@@ -33,11 +33,10 @@ from maru_fleet.navigation.navigator import make_navigator  # noqa: E402
 from maru_fleet.navigation.planner import Planner, load_planner, planner_filename  # noqa: E402
 from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E402
 from sim.batch import BatchSimulator  # noqa: E402
-from sim.imperfections import ImperfectionConfig  # noqa: E402
 from sim.instances import load, shared_benchmarks  # noqa: E402
 from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
 from sim.metrics import summarize  # noqa: E402
-from sim.train.randomisation import ImperfectActuation, ImperfectObserver  # noqa: E402
+from sim.train.randomisation import imperfect_run  # noqa: E402
 
 SETS = [(f"holonomic-n{n}-{kind}", "holonomic", n, False) for n in (3, 5, 7, 9) for kind in ("random", "crossing")]
 SETS += [("maru-n7-continuous", "diff-drive", 7, False), ("maru-n7-continuous+imperfect", "diff-drive", 7, True)]
@@ -83,9 +82,8 @@ def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes:
                          goal_tolerance=judge.goal_threshold, dt=judge.dt)
     observer = None
     if imperfect:
-        cfg = ImperfectionConfig()
-        observer = ImperfectObserver(cfg, inst.episodes, inst.robots, judge.dt, seed=11, randomise=False)
-        nav = ImperfectActuation(nav, cfg, kinematics, seed=12, latency=(1,), observer=observer)
+        observer, nav = imperfect_run(nav, kinematics, inst.episodes, inst.robots, judge.dt,
+                                      seeds=(11, 12), latency=(1,), randomise=False)
     t0 = time.perf_counter()
     result = BatchSimulator(nav, kinematics, judge, observer=observer).run(inst, seed=0)
     s = summarize(judge, inst.starts, inst.goals, result.state)

@@ -5,8 +5,10 @@ quantisation, heading noise and quantisation, pose dropouts (the last seen pose 
 the agent's stale limit it is held standing still, as the live agent holds it) and a velocity
 estimated from those observations. `ImperfectActuation` wraps the Navigator: its commands take
 effect one or two control periods late and go through each robot's mismatched wheels, and an
-ego whose own pose is past the stale limit is commanded to stop, as the live agent stops it. Levels come from `sim.imperfections.ImperfectionConfig` (the simulated driver's); for
-domain randomisation every episode draws its own noise level and latency within those ranges.
+ego whose own pose is past the stale limit is commanded to stop, as the live agent stops it.
+`imperfect_run` builds the two wired together. Levels come from
+`sim.imperfections.ImperfectionConfig` (the simulated driver's); for domain randomisation every
+episode draws its own noise level and latency within those ranges.
 """
 
 from __future__ import annotations
@@ -138,3 +140,22 @@ class ImperfectActuation:
             u = np.stack([v, psi], axis=1)
         decision.controls = u
         return decision
+
+
+def imperfect_run(
+    navigator,
+    kinematics: str,
+    episodes: int,
+    robots: int,
+    dt: float,
+    seeds: tuple[int, int],
+    latency: tuple[int, ...],
+    randomise: bool,
+    cfg: ImperfectionConfig | None = None,
+) -> tuple[ImperfectObserver, ImperfectActuation]:
+    """(observer, navigator) for a BatchSimulator run with the live system's imperfections, wired
+    so that a robot whose pose goes stale stops, as its agent stops it; ``seeds`` are the
+    observer's and the actuation's."""
+    cfg = cfg or ImperfectionConfig()
+    observer = ImperfectObserver(cfg, episodes, robots, dt, seed=seeds[0], randomise=randomise)
+    return observer, ImperfectActuation(navigator, cfg, kinematics, seeds[1], latency, observer=observer)

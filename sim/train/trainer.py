@@ -22,7 +22,6 @@ from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import Planner, planner_filename
 from maru_fleet.navigation.planner_net import actor_for
 from sim.batch import BatchSimulator, RewardSettings
-from sim.imperfections import ImperfectionConfig
 from sim.instances import generate
 from sim.judge import COLLISION, SUCCESS, JudgeSettings
 from sim.metrics import summarize
@@ -30,7 +29,7 @@ from sim.train.critic_features import critic_size
 from sim.train.logbook import plot_curve, write_rows
 from sim.train.ppo import PPO, Critic, PPOConfig
 from sim.train.prior import ConventionPrior, convention_observations, convention_targets, imitate
-from sim.train.randomisation import ImperfectActuation, ImperfectObserver
+from sim.train.randomisation import imperfect_run
 from sim.train.rollout import PlannerPolicy, RolloutRecorder, SamplingActor, to_batch
 
 log = logging.getLogger(__name__)
@@ -139,10 +138,9 @@ class Trainer:
         )
         observer = None
         if s.domain_randomisation:
-            cfg = ImperfectionConfig()
-            observer = ImperfectObserver(cfg, episodes, s.robots, self.judge.dt, _seed(seed, 1), randomise=True)
-            navigator = ImperfectActuation(
-                navigator, cfg, s.kinematics, _seed(seed, 2), latency=(1, 2), observer=observer
+            observer, navigator = imperfect_run(
+                navigator, s.kinematics, episodes, s.robots, self.judge.dt,
+                seeds=(_seed(seed, 1), _seed(seed, 2)), latency=(1, 2), randomise=True,
             )
         return BatchSimulator(
             navigator, s.kinematics, self.judge, planning_radius=self.radius,
