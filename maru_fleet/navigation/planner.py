@@ -253,7 +253,7 @@ def _nearest_pairwise(kinematics: str, n_agents: int, directory: Path) -> Planne
             sizes.append(int(size))
     for size in sorted(sizes, key=lambda k: (abs(k - n_agents), -k)):
         planner = Planner.load(Path(directory) / planner_filename(kinematics, size))
-        if planner.arch == "pairwise" and planner.metadata.get("kinematics") == kinematics:
+        if planner_mismatch(planner, kinematics, n_agents) is None:  # pairwise, of this kinematics
             log.warning("no planner trained for %s N=%d; using the pairwise one for N=%d", kinematics, n_agents, size)
             return planner
     return None
