@@ -338,11 +338,55 @@ def test_convention_keeps_the_side_a_neighbour_passes_on_and_breaks_ties_counter
     np.testing.assert_array_equal(passing_side(obs, every_one)[0], [1.0] * 5)
 
 
+def _pair_observations(rng: np.random.Generator) -> np.ndarray:
+    """Both robots' Planner observations of a random pair of moving robots with random goals."""
+    from maru_fleet.navigation.planner import encode_observation
+    from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+
+    pos, goal = rng.uniform(-1.0, 1.0, (2, 2)), rng.uniform(-4.0, 4.0, (2, 2))
+    vel = rng.uniform(-0.8, 0.8, (2, 2))
+    vel *= rng.uniform(0.4, 0.8, (2, 1)) / np.linalg.norm(vel, axis=1, keepdims=True)
+    ego = EgoBatch(pos, vel, np.zeros(2), np.full(2, 0.15), goal)
+    others = NeighbourBatch(pos[::-1, None], vel[::-1, None], np.full((2, 1), 0.15), np.ones((2, 1), bool),
+                            np.array([[1], [0]]))
+    return encode_observation(ego, others)[0]
+
+
+def test_with_their_own_velocities_both_robots_of_a_pair_pick_the_same_side():
+    """Projected towards their goals, deflected robots disagree on the side; their own velocities agree."""
+    from sim.train.prior import ConventionPrior, passing_side
+
+    rng = np.random.default_rng(4)
+    pairs = [_pair_observations(rng) for _ in range(400)]
+    intended, own = ConventionPrior(side_band=1e-6), ConventionPrior(side_band=1e-6, side_own_speed=0.4)
+    disagree = {
+        name: sum(int(passing_side(obs, prior)[0, 0] != passing_side(obs, prior)[1, 0]) for obs in pairs)
+        for name, prior in (("intended", intended), ("own", own))
+    }
+    assert disagree["own"] == 0
+    assert disagree["intended"] > 40
+
+
+def test_convention_targets_shrink_for_close_neighbours():
+    from sim.train.prior import ConventionPrior, convention_actions
+
+    prior = ConventionPrior(engage_gap=3.0, close_gap=0.8, close_floor=0.5)
+    obs = np.zeros((1, 5 + 7 * 4), np.float32)
+    obs[0, 3:5] = (0.15, 4.0)
+    nb = obs[0, 5:].reshape(4, 7)
+    nb[:, 4] = 0.15
+    nb[:, 0] = (0.4, 0.9, 1.0, 2.0)
+    nb[:, 5] = nb[:, 0] - 0.3
+    np.testing.assert_allclose(convention_actions(obs, prior)[0, :4], [0.15, 0.225, 0.2625, 0.3], rtol=1e-6)
+    np.testing.assert_allclose(convention_actions(obs, prior.model_copy(update={"close_gap": 0.0}))[0, :4], [0.3] * 4)
+
+
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 
     prior = ConventionPrior(episodes=8, steps=300, engage_gap=1.5)  # wide enough that many are engaged
-    trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={"anchor": 0.5, "target": 0.35})), tmp_path / "run")
+    trainer = Trainer(tiny(iterations=1, prior=prior.model_copy(update={
+        "anchor": 0.5, "target": 0.35, "side_own_speed": 0.4, "close_gap": 0.8})), tmp_path / "run")
     trainer.run()
     first, second = trainer.rows[0], trainer.rows[1]
     assert first["iteration"] == 0 and first["agent_episodes"] == 0 and "eval_crossing_success" in first
@@ -351,6 +395,8 @@ def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
                         .with_suffix(".json").read_text())
     assert "--convention-prior" in record["command"] and "--convention-fit-steps 300" in record["command"]
     assert "--convention-anchor 0.5" in record["command"] and "--convention-target 0.35" in record["command"]
+    assert "--convention-side-own-speed 0.4" in record["command"]
+    assert "--convention-close-gap 0.8 --convention-close-floor 0.5" in record["command"]
     judge = JudgeSettings.for_kinematics("holonomic")
     obs = convention_observations(prior, "holonomic", 3, judge, 0.15, seed=123)  # unseen episodes
     fitted = Trainer(tiny(iterations=1, prior=prior), tmp_path / "fit")

@@ -46,6 +46,16 @@ def train(
         0.0, help="convention: courses missing the ego by more than this keep their side; nearer ones go counter-clockwise "
         "(0: all counter-clockwise)",
     ),
+    convention_side_own_speed: float = typer.Option(
+        0.0, help="convention: the passing side follows the ego's own velocity, fully from this speed on, instead of "
+        "its intended one (0: always the intended one)",
+    ),
+    convention_close_gap: float = typer.Option(
+        0.0, help="convention: neighbours closer than this surface gap get a smaller target (0: never)"
+    ),
+    convention_close_floor: float = typer.Option(
+        0.5, help="convention: the fraction of the target left at contact, with --convention-close-gap"
+    ),
     convention_fit_steps: int = typer.Option(
         400, help="convention: Adam steps of the actor's fit (more follow the rule more closely on unseen geometry)"
     ),
@@ -94,6 +104,8 @@ def train(
                 prior=ConventionPrior(
                     target=convention_target, engage_gap=convention_near, course_horizon=convention_course,
                     course_clearance=convention_clearance, side_band=convention_side_band,
+                    side_own_speed=convention_side_own_speed, close_gap=convention_close_gap,
+                    close_floor=convention_close_floor,
                     steps=convention_fit_steps, anchor=convention_anchor,
                     course_speed=JudgeSettings.for_kinematics(kinematics).v_max,
                 ) if convention_prior else None,

@@ -11,7 +11,9 @@ from a Planner that breaks symmetry and learns, on Random instances only, when t
 Two refinements: with a side band, a neighbour whose course clearly passes on one side keeps
 that side (only near-ties go counter-clockwise), which saves the long way round on Random; with
 an anchor, every PPO update keeps the fit's loss as a term, so PPO fixes what the rule gets
-wrong on Random without forgetting the convention on encounters Random rarely shows.
+wrong on Random without forgetting the convention on encounters Random rarely shows. Close
+neighbours can get a smaller target (``close_gap``): the winding over a horizon grows as a pair
+closes in, so a full target at close range draws the two together instead of apart.
 """
 
 from __future__ import annotations
@@ -53,6 +55,15 @@ class ConventionPrior(BaseModel):
         description="neighbours whose course misses the ego by more than this (centres) keep the side they pass on; "
         "nearer ties are passed counter-clockwise (0: every one counter-clockwise)",
     )
+    side_own_speed: float = Field(
+        0.0, ge=0.0,
+        description="the passing side takes the ego's own velocity instead of its intended one, fully once it moves "
+        "this fast (0: always the intended one)",
+    )
+    close_gap: float = Field(
+        0.0, ge=0.0, description="targets shrink for neighbours closer than this surface gap (0: never)"
+    )
+    close_floor: float = Field(0.5, gt=0.0, le=1.0, description="the fraction of the target left at contact")
     episodes: int = Field(64, ge=1, description="Random episodes whose observations the actor is fitted on")
     steps: int = Field(400, ge=1, description="Adam steps of the fit")
     lr: float = Field(1e-3, gt=0.0)
@@ -103,7 +114,9 @@ def passing_side(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     The side is the one the relative course already takes (the sign of its angular motion, the
     ego projected towards its goal), so egos are not sent round the long way; courses closer than
     the band are ties and go counter-clockwise, which keeps symmetric encounters (Crossing)
-    flowing like a roundabout. Both robots of a pair see the same relative motion, so they agree.
+    flowing like a roundabout. Both robots of a pair see the same relative motion, so they agree;
+    once robots move, their own velocities make that true even when they are deflected from their
+    goals (with ``side_own_speed``), which stops late flips to the other side in dense fleets.
     """
     b = obs.shape[0]
     m = (obs.shape[1] - SELF_FEATURES) // NEIGHBOUR_FEATURES
@@ -111,8 +124,12 @@ def passing_side(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
         return np.ones((b, m))
     feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES).astype(np.float64)
     rel = feat[..., 0] + 1j * feat[..., 1]
-    ego_speed = np.where(obs[:, _GOAL_DISTANCE] > _AT_GOAL, prior.course_speed, 0.0)
-    closing = feat[..., 2] + 1j * feat[..., 3] - ego_speed[:, None]
+    ego_v = np.where(obs[:, _GOAL_DISTANCE] > _AT_GOAL, prior.course_speed, 0.0).astype(np.complex128)
+    if prior.side_own_speed > 0.0:
+        own = obs[:, 0].astype(np.float64) + 1j * obs[:, 1].astype(np.float64)
+        w = np.clip(np.abs(own) / prior.side_own_speed, 0.0, 1.0)
+        ego_v = w * own + (1.0 - w) * ego_v
+    closing = feat[..., 2] + 1j * feat[..., 3] - ego_v[:, None]
     spin = (np.conj(rel) * closing).imag
     speed = np.abs(closing)
     still = speed < 1e-3
@@ -131,6 +148,8 @@ def convention_actions(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
         close = close | on_collision_course(obs, prior)
     engaged = close & (feat[..., _AHEAD] > -prior.behind)
     targets = prior.target * passing_side(obs, prior)
+    if prior.close_gap > 0.0:
+        targets = targets * np.clip(feat[..., _GAP] / prior.close_gap, prior.close_floor, 1.0)
     return np.concatenate([targets, np.where(engaged, 1.0, -1.0)], axis=1)
 
 

@@ -26,6 +26,10 @@ def _convention_flags(prior: dict | None) -> list[str]:
         flags += [f"--convention-course {prior['course_horizon']}", f"--convention-clearance {prior['course_clearance']}"]
     if prior.get("side_band"):
         flags.append(f"--convention-side-band {prior['side_band']}")
+    if prior.get("side_own_speed"):
+        flags.append(f"--convention-side-own-speed {prior['side_own_speed']}")
+    if prior.get("close_gap"):
+        flags += [f"--convention-close-gap {prior['close_gap']}", f"--convention-close-floor {prior['close_floor']}"]
     if prior.get("steps", DEFAULT_FIT_STEPS) != DEFAULT_FIT_STEPS:
         flags.append(f"--convention-fit-steps {prior['steps']}")
     if prior.get("anchor"):
