@@ -25,7 +25,7 @@ import numpy as np
 
 from maru_fleet.navigation import costs
 from maru_fleet.navigation.controller import WINDING_NORM, OBSTACLE_NORM, goal_norm
-from maru_fleet.navigation.controller import FREEZE_GOAL
+from maru_fleet.navigation.controller import FREEZE_GOAL, MOVING_SPEED
 from maru_fleet.navigation.navigator import REAL_TABLE, Navigator, make_navigator
 from maru_fleet.navigation.robots import RobotModel, robot_model
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
@@ -63,8 +63,12 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
     nb_traj = nb_pos[None] + steps * nb_vel[None]  # (H, M, 2)
     speed = np.linalg.norm(nb_vel, axis=-1)
     theta = np.where(speed > 0, np.arctan2(nb_vel[:, 1], nb_vel[:, 0]), 0.0)
-    goal_c, obs_c, wind_c = [], [], []
+    heading = ego.heading[0]
+    travel = ego.vel[0, 0] * np.cos(heading) + ego.vel[0, 1] * np.sin(heading)
+    goal_c, obs_c, wind_c, reverse_c = [], [], [], []
     for c in range(len(cands)):
+        reverses = model.name == "diff-drive" and abs(travel) > MOVING_SPEED and travel * cands[c, 0] < 0
+        reverse_c.append(cfg.reversal_cost if reverses else 0.0)
         traj = model.rollout(ego, cands[c:c + 1], h, dt)[0, 0]  # (H, 2)
         d = np.linalg.norm(traj - ego.goal[0], axis=-1)
         d0 = np.linalg.norm(ego.pos[0] - ego.goal[0])
@@ -103,7 +107,8 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
     wts = cfg.weights
     total = (wts.goal * goal_norm(h * dt) * (np.array(goal_c) - min(goal_c))
              + wts.obstacle * OBSTACLE_NORM * np.array(obs_c)
-             + wts.winding * WINDING_NORM * np.array(wind_c))
+             + wts.winding * WINDING_NORM * np.array(wind_c)
+             + np.array(reverse_c))
     return int(np.argmin(total)), world
 
 

@@ -5,7 +5,8 @@
 Runs every holonomic file (N = 3, 5, 7, 9; Random and Crossing) and maru-n7-continuous.npy
 (diff-drive) with the authors' weights (the "published" configurations in
 maru_fleet/navigation/weights.json, whatever a setting's default) and the published code's MPC
-rollout (it runs on past the goal; ours stops there), and prints a Markdown table
+(its rollout runs on past the goal, ours stops there; its diff-drive robots reverse at no cost),
+and prints a Markdown table
 of ours beside the published numbers read from ../shared/benchmarks/README.md.
 """
 
@@ -69,7 +70,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED, published_rollout=True)
+            report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED, published_controller=True)
             wall = time.perf_counter() - t0
             s = report.summary
             pub = published.get((n, kind), {}).get(COLUMNS[method], "?")
@@ -84,7 +85,7 @@ def main() -> None:
         inst = inst.head(args.episodes) if args.episodes else inst
         for method in methods:
             t0 = time.perf_counter()
-            report = evaluate(method, "diff-drive", inst, weights_name=PUBLISHED, published_rollout=True)
+            report = evaluate(method, "diff-drive", inst, weights_name=PUBLISHED, published_controller=True)
             wall = time.perf_counter() - t0
             s = report.summary
             first = report.episodes[:20]

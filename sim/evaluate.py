@@ -43,14 +43,15 @@ def make_navigator(
     weights_source: str | None = None,
     weights_name: str | None = None,
     weights_path: Path | None = None,
-    published_rollout: bool = False,
+    published_controller: bool = False,
     planner_path: Path | None = None,
 ) -> NavigatorSetup:
     """The Navigator for a method with its planner and cost weights.
 
     The weights are `weights` when given, else the weights.json configuration `weights_name`
     (the setting's default when None) from `weights_path` (the shipped file when None).
-    `published_rollout` runs the published code's MPC rollout, which does not stop at the goal.
+    `published_controller` runs the published code's MPC: its rollout does not stop at the goal and
+    a diff-drive robot may reverse at no cost.
     `planner_path` is a wnum Planner file to run instead of the shipped one.
     """
     from maru_fleet.navigation import navigator as nav
@@ -61,9 +62,9 @@ def make_navigator(
         raise EvaluationError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
     if kinematics not in KINEMATICS:
         raise EvaluationError(f"unknown kinematics {kinematics!r}: use one of {', '.join(KINEMATICS)}")
-    overrides: dict[str, Any] = {
-        "goal_tolerance": judge.goal_threshold, "dt": judge.dt, "rollout_stops_at_goal": not published_rollout,
-    }
+    overrides: dict[str, Any] = {"goal_tolerance": judge.goal_threshold, "dt": judge.dt}
+    if published_controller:
+        overrides.update(rollout_stops_at_goal=False, reversal_cost=0.0)
     if kinematics == "diff-drive":
         overrides["table"] = nav.REAL_TABLE  # the published maru code keeps its MPC on the table
     if method == "orca" and weights_name is not None:
@@ -151,14 +152,14 @@ def evaluate(
     weights_source: str | None = None,
     weights_name: str | None = None,
     weights_path: Path | None = None,
-    published_rollout: bool = False,
+    published_controller: bool = False,
     planner_path: Path | None = None,
 ) -> EvalReport:
     """Run every episode of `instances` with one method and judge them (weights, rollout: make_navigator)."""
     judge = judge or JudgeSettings.for_kinematics(kinematics)
     setup = make_navigator(
         method, kinematics, instances.robots, judge, allow_untrained, weights, weights_source,
-        weights_name, weights_path, published_rollout, planner_path,
+        weights_name, weights_path, published_controller, planner_path,
     )
     sim = BatchSimulator(setup.navigator, kinematics, judge)
     result = sim.run(instances, seed=seed, progress=progress)

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from maru_fleet.navigation import costs
-from maru_fleet.navigation.controller import Controller, CostWeights, hold_at_goal
+from maru_fleet.navigation.controller import Controller, CostWeights, hold_at_goal, reversal_mask
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
 from maru_fleet.navigation.winding import winding_number
 from sim.batch import BatchSimulator
-from sim.instances import Instances
+from sim.instances import Instances, generate
 from sim.judge import SUCCESS, TIMEOUT, JudgeSettings
 
 
@@ -284,3 +284,38 @@ def test_a_robot_parked_past_the_goal_no_longer_holds_the_ego_off_it() -> None:
         runs[stops] = (state.outcome.tolist(), state.end_step.tolist())
     assert runs[False][0] == [TIMEOUT, SUCCESS] and runs[True][0] == [SUCCESS, SUCCESS], runs
     assert runs[True][1][0] < 20 and runs[True][1][1] < runs[False][1][1], runs  # 1 m in under 2 s; sooner
+
+
+def test_a_candidate_reverses_only_a_robot_that_is_moving() -> None:
+    speeds = DIFF_DRIVE.candidates()[:, 0]
+    heading = np.array([0.5, 0.5, 0.5, -2.0])
+    along = np.array([0.3, -0.3, 0.02, 0.4])  # forward, backward, standing (noise), forward facing -2 rad
+    ego = EgoBatch(pos=np.zeros((4, 2)), vel=along[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1),
+                   heading=heading, radius=np.full(4, 0.2), goal=np.ones((4, 2)))
+    mask = reversal_mask(ego, speeds)
+    np.testing.assert_array_equal(mask[0], speeds < 0.0)
+    np.testing.assert_array_equal(mask[1], speeds > 0.0)
+    assert not mask[2].any()
+    np.testing.assert_array_equal(mask[3], speeds < 0.0)
+
+
+def test_the_reversal_cost_breaks_the_forward_back_limit_cycle_of_robots_that_block_each_other() -> None:
+    """Without it, some diff-drive episodes end in a period-2 cycle: every step undoes the last."""
+    judge = JudgeSettings.for_kinematics("diff-drive")
+    inst = generate("alternating", 30, 7, "diff-drive", 515158)
+    runs = {}
+    for cost in (0.0, None):
+        nav = make_navigator("vanilla", "diff-drive", 7, goal_tolerance=judge.goal_threshold,
+                             **({} if cost is None else {"reversal_cost": cost}))
+        runs[cost] = BatchSimulator(nav, "diff-drive", judge).run(inst, seed=0)
+    free, default = runs[0.0], runs[None]
+    cycling = []
+    for e in np.flatnonzero(free.state.outcome == TIMEOUT):
+        end = int(free.state.end_step[e])
+        last = free.trajectories[e, end - 20:end + 1]
+        moving = np.abs(last[1:] - last[:-1]).max() > 0.01
+        if moving and np.abs(last[2:] - last[:-2]).max() < 1e-9:
+            cycling.append(int(e))
+    assert cycling, "no episode fell into the cycle without the cost: this test no longer shows it"
+    assert all(default.state.outcome[e] == SUCCESS for e in cycling), (cycling, default.state.outcome[cycling])
+    assert np.count_nonzero(default.state.outcome == SUCCESS) >= np.count_nonzero(free.state.outcome == SUCCESS) + 3

@@ -24,6 +24,19 @@ WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
 # The published holonomic goal cost freezes after the closest approach; its differential-drive
 # variant sums the distances as they are (and computes a heading term it never adds).
 FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
+# A diff-drive robot slower than this (m/s) has no direction of travel to keep.
+MOVING_SPEED = 0.04
+
+
+def reversal_mask(ego: EgoBatch, speeds: np.ndarray) -> np.ndarray:
+    """(B, C) True where a candidate's signed speed ``speeds`` (C,) reverses the ego's travel.
+
+    The signed speed is the observed velocity along the heading; a robot slower than
+    MOVING_SPEED keeps no direction, so noise on a standing robot's velocity reverses nothing.
+    """
+    along = ego.vel[:, 0] * np.cos(ego.heading) + ego.vel[:, 1] * np.sin(ego.heading)
+    moving = np.where(np.abs(along) > MOVING_SPEED, along, 0.0)
+    return moving[:, None] * speeds[None, :] < 0.0
 
 
 def hold_at_goal(
@@ -76,7 +89,7 @@ class CostWeights(BaseModel):
 class Evaluation:
     """Everything one solve computed, for tests, plots and debugging."""
 
-    total: np.ndarray  # (B, C)
+    total: np.ndarray  # (B, C) the three terms, plus the reversal cost where it applies
     goal: np.ndarray  # (B, C) weighted and shifted
     obstacle: np.ndarray  # (B, C)
     winding: np.ndarray  # (B, C)
@@ -97,8 +110,15 @@ class Controller:
         table: tuple[float, float, float, float] | None = None,
         predictor: Predictor | None = None,
         stop_within: float | None = None,
+        reversal_cost: float = 0.0,
     ) -> None:
-        """``stop_within``: rollouts hold still once this close to the goal (None: the published rollout)."""
+        """``stop_within``: rollouts hold still once this close to the goal (None: the published rollout).
+
+        ``reversal_cost`` (diff-drive; 0 in the published controller) is added to every candidate
+        that reverses the robot's direction of travel. Without it two robots that block each other
+        can fall into a limit cycle, each step's best move undoing the last one (forward-left, then
+        back-right), until the episode times out.
+        """
         if mode not in MPC_MODES:
             raise ValueError(f"unknown MPC mode {mode!r}; use one of {', '.join(MPC_MODES)}")
         self.model = model
@@ -116,6 +136,8 @@ class Controller:
         self._obs_w = weights.obstacle * OBSTACLE_NORM
         self._wind_w = weights.winding * WINDING_NORM
         self._freeze_goal = FREEZE_GOAL[model.name]
+        self.reversal_cost = reversal_cost
+        self._signed_speeds = self.candidates[:, 0] if reversal_cost > 0.0 and model.name == "diff-drive" else None
 
     def travel_bound(self, ego: EgoBatch) -> np.ndarray:
         """(B,) a distance no candidate's rollout goes beyond: the holonomic rollout keeps the
@@ -172,6 +194,8 @@ class Controller:
                 raw = costs.winding_cost(w, targets, alphas, nb.valid, nb_weights)
                 winding = costs.shift_to_best(raw, self._wind_w)
             total += winding
+        if self._signed_speeds is not None:
+            total += self.reversal_cost * reversal_mask(ego, self._signed_speeds)
         best = total.argmin(axis=-1)
         return Evaluation(total, goal, obstacle, winding, best, self._rollout.chosen(ego, best))
 

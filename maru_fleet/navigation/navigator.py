@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 METHODS = ("vanilla", "tmpc", "wnum", "orca")
 REAL_TABLE = (-4.0, 3.6, -2.6, 2.6)  # the lab table in simulator units: xmin, xmax, ymin, ymax
 GOAL_TOLERANCE = {"holonomic": 0.15, "diff-drive": 0.30}  # as the published evaluation
+REVERSAL_COST = 8.0  # in the units of the shifted cost terms; chosen on generated chains (benchmarks/RESULTS.md)
 
 
 class PlanSource(Protocol):
@@ -59,6 +60,11 @@ class NavConfig(BaseModel):
         description="the MPC rollout holds the ego still within goal_tolerance, as it then stops; "
         "False: the published rollout, which runs on to the candidate's far aim point",
     )
+    reversal_cost: float = Field(
+        default=REVERSAL_COST, ge=0.0,
+        description="diff-drive: cost of a candidate that reverses the direction of travel, which breaks "
+        "forward/back limit cycles between robots that block each other; 0: the published controller",
+    )
 
 
 @dataclass
@@ -84,6 +90,7 @@ class Navigator:
             self.controller = Controller(
                 self.model, config.weights, config.method, config.horizon, config.dt, config.table,
                 stop_within=config.goal_tolerance if config.rollout_stops_at_goal else None,
+                reversal_cost=config.reversal_cost,
             )
         else:
             from maru_fleet.navigation.orca import OrcaPolicy
