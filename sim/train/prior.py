@@ -8,7 +8,7 @@ already turns it into decisive passing (N = 9 Crossing: 97% with it, 90% for Van
 actor is first fitted to it by regression on observations from Random episodes, so PPO starts
 from a Planner that breaks symmetry and learns, on Random instances only, when to deviate.
 
-Two refinements: with a side band, a neighbour whose course clearly passes on one side keeps
+Refinements: with a side band, a neighbour whose course clearly passes on one side keeps
 that side (only near-ties go counter-clockwise), which saves the long way round on Random; with
 an anchor, every PPO update keeps the fit's loss as a term, so PPO fixes what the rule gets
 wrong on Random without forgetting the convention on encounters Random rarely shows. Close
