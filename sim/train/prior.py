@@ -81,6 +81,11 @@ def _closest_approach(rel: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.n
     return np.abs(rel + vel * t), t
 
 
+def _intended_speed(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
+    """(B,) the ego's speed towards its goal as the rule projects it: none once it is at the goal."""
+    return np.where(obs[:, _GOAL_DISTANCE].astype(np.float64) > _AT_GOAL, prior.course_speed, 0.0)
+
+
 def on_collision_course(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     """(B, M) neighbours whose straight course passes the ego within the clearance, soon.
 
@@ -96,7 +101,7 @@ def on_collision_course(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
     rel = feat[..., 0] + 1j * feat[..., 1]
     v_nb = feat[..., 2] + 1j * feat[..., 3]
     goal_distance = obs[:, _GOAL_DISTANCE].astype(np.float64)
-    ego_speed = np.where(goal_distance > _AT_GOAL, prior.course_speed, 0.0)
+    ego_speed = _intended_speed(obs, prior)
     arrive = np.minimum(np.where(ego_speed > 0.0, goal_distance / prior.course_speed, 0.0), prior.course_horizon)
     lo, mid, hi = np.zeros((b, 1)), arrive[:, None], np.full((b, 1), prior.course_horizon)
     moving_miss, moving_t = _closest_approach(rel, v_nb - ego_speed[:, None], lo, mid)
@@ -124,7 +129,7 @@ def passing_side(obs: np.ndarray, prior: ConventionPrior) -> np.ndarray:
         return np.ones((b, m))
     feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES).astype(np.float64)
     rel = feat[..., 0] + 1j * feat[..., 1]
-    ego_v = np.where(obs[:, _GOAL_DISTANCE] > _AT_GOAL, prior.course_speed, 0.0).astype(np.complex128)
+    ego_v = _intended_speed(obs, prior).astype(np.complex128)
     if prior.side_own_speed > 0.0:
         own = obs[:, 0].astype(np.float64) + 1j * obs[:, 1].astype(np.float64)
         w = np.clip(np.abs(own) / prior.side_own_speed, 0.0, 1.0)
