@@ -381,6 +381,26 @@ def test_convention_targets_shrink_for_close_neighbours():
     np.testing.assert_allclose(convention_actions(obs, prior.model_copy(update={"close_gap": 0.0}))[0, :4], [0.3] * 4)
 
 
+def test_every_convention_field_maru_train_sets_is_written_back_as_a_real_option():
+    """A field missing from the shipping record would make the recorded command train another Planner."""
+    import typer.main
+
+    from deploy.cli import app
+    from sim.train.prior import ConventionPrior
+    from sim.train.shipping import CONVENTION_OPTIONS, NOT_OPTIONS, _convention_flags
+
+    assert set(CONVENTION_OPTIONS) | NOT_OPTIONS == set(ConventionPrior.model_fields)
+    train = typer.main.get_command(app).commands["train"]
+    options = {opt for param in train.params for opt in param.opts}
+    assert set(CONVENTION_OPTIONS.values()) <= options
+    changed = {"engage_gap": 0.4, "target": 0.35, "course_horizon": 3.0, "course_clearance": 0.6, "side_band": 0.5,
+               "side_own_speed": 0.4, "close_gap": 0.7, "close_floor": 0.4, "steps": 900, "anchor": 1.5}
+    args = " ".join(_convention_flags(ConventionPrior(**changed).model_dump())).split()
+    parsed = train.make_context("train", args).params
+    for name, option in CONVENTION_OPTIONS.items():
+        assert parsed[option.removeprefix("--").replace("-", "_")] == changed[name], name
+
+
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 

@@ -11,29 +11,39 @@ from sim.train.logbook import read_rows
 from sim.train.prior import ConventionPrior
 
 MAX_BYTES = 1_000_000
-DEFAULT_FIT_STEPS = ConventionPrior.model_fields["steps"].default
-DEFAULT_TARGET = ConventionPrior.model_fields["target"].default
+# Each ConventionPrior field that `maru train` sets, and its option. A field is written when it
+# differs from its default, or always (the engage gap), or with the field it qualifies (the
+# clearance with the course, the floor with the close gap), so a record reads as it was typed.
+CONVENTION_OPTIONS = {
+    "engage_gap": "--convention-near",
+    "target": "--convention-target",
+    "course_horizon": "--convention-course",
+    "course_clearance": "--convention-clearance",
+    "side_band": "--convention-side-band",
+    "side_own_speed": "--convention-side-own-speed",
+    "close_gap": "--convention-close-gap",
+    "close_floor": "--convention-close-floor",
+    "steps": "--convention-fit-steps",
+    "anchor": "--convention-anchor",
+}
+NOT_OPTIONS = {"behind", "course_speed", "episodes", "lr", "squash"}  # course_speed follows --kinematics
+_ALWAYS = {"engage_gap"}
+_WITH = {"course_clearance": "course_horizon", "close_floor": "close_gap"}
 
 
 def _convention_flags(prior: dict | None) -> list[str]:
     """The `maru train` options that give this convention prior (none without one)."""
     if not prior:
         return []
-    flags = ["--convention-prior", f"--convention-near {prior['engage_gap']}"]
-    if prior.get("target", DEFAULT_TARGET) != DEFAULT_TARGET:
-        flags.append(f"--convention-target {prior['target']}")
-    if prior.get("course_horizon"):
-        flags += [f"--convention-course {prior['course_horizon']}", f"--convention-clearance {prior['course_clearance']}"]
-    if prior.get("side_band"):
-        flags.append(f"--convention-side-band {prior['side_band']}")
-    if prior.get("side_own_speed"):
-        flags.append(f"--convention-side-own-speed {prior['side_own_speed']}")
-    if prior.get("close_gap"):
-        flags += [f"--convention-close-gap {prior['close_gap']}", f"--convention-close-floor {prior['close_floor']}"]
-    if prior.get("steps", DEFAULT_FIT_STEPS) != DEFAULT_FIT_STEPS:
-        flags.append(f"--convention-fit-steps {prior['steps']}")
-    if prior.get("anchor"):
-        flags.append(f"--convention-anchor {prior['anchor']}")
+    fields = ConventionPrior.model_fields
+
+    def written(name: str) -> bool:
+        return name in _ALWAYS or prior.get(name, fields[name].default) != fields[name].default
+
+    flags = ["--convention-prior"]
+    for name, option in CONVENTION_OPTIONS.items():
+        if written(name) or (name in _WITH and written(_WITH[name])):
+            flags.append(f"{option} {prior.get(name, fields[name].default)}")
     return flags
 
 
