@@ -25,7 +25,7 @@ import numpy as np
 
 from maru_fleet.navigation import costs
 from maru_fleet.navigation.controller import WINDING_NORM, OBSTACLE_NORM, goal_norm
-from maru_fleet.navigation.controller import FREEZE_GOAL, MOVING_SPEED
+from maru_fleet.navigation.controller import FREEZE_GOAL, MOVING_SPEED, TURN_BACK
 from maru_fleet.navigation.navigator import REAL_TABLE, Navigator, make_navigator
 from maru_fleet.navigation.robots import RobotModel, robot_model
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
@@ -67,7 +67,12 @@ def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
     travel = ego.vel[0, 0] * np.cos(heading) + ego.vel[0, 1] * np.sin(heading)
     goal_c, obs_c, wind_c, reverse_c = [], [], [], []
     for c in range(len(cands)):
-        reverses = model.name == "diff-drive" and abs(travel) > MOVING_SPEED and travel * cands[c, 0] < 0
+        # turns back: the candidate's world velocity at more than arccos(TURN_BACK) from the travel
+        move = (world[c] if model.name == "holonomic"
+                else cands[c, 0] * np.array([np.cos(heading), np.sin(heading)]))
+        speed = np.linalg.norm(move)
+        reverses = (abs(travel) > MOVING_SPEED[model.name] and speed > 0
+                    and np.sign(travel) * (move @ [np.cos(heading), np.sin(heading)]) / speed < TURN_BACK[model.name])
         reverse_c.append(cfg.reversal_cost if reverses else 0.0)
         traj = model.rollout(ego, cands[c:c + 1], h, dt)[0, 0]  # (H, 2)
         d = np.linalg.norm(traj - ego.goal[0], axis=-1)

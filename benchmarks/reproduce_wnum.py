@@ -6,8 +6,9 @@
 
 Prints, per instance file: our WNumMPC, the published WNumMPC (read from
 ../shared/benchmarks/README.md), our Vanilla MPC and T-MPC (success % / mean extra time, the
-published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes,
-and which of the issue's targets hold. The diff-drive file runs twice: ideal, and with the
+published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes'
+successes, Wilcoxon signed-rank p-values on their extra times (where successes tie, time is the
+difference left), and which of the issue's targets hold. The diff-drive file runs twice: ideal, and with the
 simulated driver's imperfections (noise, quantisation, dropouts, one period of latency,
 wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results are
 cached under --cache, keyed by file, method, setting and the simulation's code.
@@ -24,7 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest
+from scipy.stats import binomtest, wilcoxon
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -35,7 +36,7 @@ from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E4
 from sim.batch import BatchSimulator  # noqa: E402
 from sim.instances import load, shared_benchmarks  # noqa: E402
 from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
-from sim.metrics import summarize  # noqa: E402
+from sim.metrics import agent_extra_times, summarize  # noqa: E402
 from sim.train.randomisation import imperfect_run  # noqa: E402
 
 SETS = [(f"holonomic-n{n}-{kind}", "holonomic", n, False) for n in (3, 5, 7, 9) for kind in ("random", "crossing")]
@@ -63,9 +64,17 @@ def mcnemar(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if only_a + only_b == 0 else float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
 
 
+def paired_time(ours: list[float], theirs: list[float]) -> str:
+    """Which method is faster on the paired episodes, with the Wilcoxon signed-rank p-value."""
+    diff = np.asarray(ours) - np.asarray(theirs)
+    if not np.any(diff):
+        return "equal"
+    return f"wnum {'faster' if diff.mean() < 0 else 'slower'} p {wilcoxon(diff).pvalue:.2g}"
+
+
 def simulation_digest() -> bytes:
     """Hash of the code a result depends on, so a cached baseline never outlives a change to it."""
-    digest = hashlib.sha1()
+    digest = hashlib.sha1(Path(__file__).read_bytes())  # what a result records, too
     for path in sorted([*(ROOT / "sim").rglob("*.py"), *(ROOT / "maru_fleet" / "navigation").glob("*.py"),
                         ROOT / "maru_fleet" / "agent_core.py"]):
         digest.update(path.read_bytes())
@@ -89,6 +98,7 @@ def run_set(method: str, kinematics: str, path: Path, imperfect: bool, episodes:
     s = summarize(judge, inst.starts, inst.goals, result.state)
     return {
         "success": (result.state.outcome == SUCCESS).tolist(),
+        "episode_extra": agent_extra_times(judge, inst.starts, inst.goals, result.state).mean(axis=1).tolist(),
         "success_rate": s.success_rate,
         "collision_rate": s.collision_rate,
         "extra": s.mean_extra_time,
@@ -148,6 +158,7 @@ def main() -> int:
             for base in ("vanilla", "tmpc"):
                 if base in res:
                     line += f" | p(wnum vs {base}) {mcnemar(w, np.array(res[base]['success'])):.2g}"
+                    line += f", time {paired_time(res['wnum']['episode_extra'], res[base]['episode_extra'])}"
         print(line, flush=True)
         out[name] = {"results": res, "published_wnum": pub}
     if args.json:

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from maru_fleet.navigation import costs
-from maru_fleet.navigation.controller import Controller, CostWeights, hold_at_goal, reversal_mask
+from maru_fleet.navigation.controller import (
+    MOVING_SPEED,
+    TURN_BACK,
+    Controller,
+    CostWeights,
+    hold_at_goal,
+    reversal_mask,
+    travel_cosines,
+)
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
 from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
@@ -292,11 +300,41 @@ def test_a_candidate_reverses_only_a_robot_that_is_moving() -> None:
     along = np.array([0.3, -0.3, 0.02, 0.4])  # forward, backward, standing (noise), forward facing -2 rad
     ego = EgoBatch(pos=np.zeros((4, 2)), vel=along[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1),
                    heading=heading, radius=np.full(4, 0.2), goal=np.ones((4, 2)))
-    mask = reversal_mask(ego, speeds)
+    mask = reversal_mask(ego, travel_cosines("diff-drive", DIFF_DRIVE.candidates()), MOVING_SPEED["diff-drive"],
+                         TURN_BACK["diff-drive"])
     np.testing.assert_array_equal(mask[0], speeds < 0.0)
     np.testing.assert_array_equal(mask[1], speeds > 0.0)
     assert not mask[2].any()
     np.testing.assert_array_equal(mask[3], speeds < 0.0)
+
+
+def test_a_holonomic_candidate_turns_back_beyond_143_degrees_of_a_moving_agents_velocity() -> None:
+    cands = HOLONOMIC.candidates()
+    heading = np.array([0.7, 0.7, -2.5])
+    speed = np.array([0.5, 0.1, 0.3])  # moving, too slow to have a direction, moving another way
+    ego = EgoBatch(pos=np.zeros((3, 2)), vel=speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], 1),
+                   heading=heading, radius=np.full(3, 0.15), goal=np.ones((3, 2)))
+    mask = reversal_mask(ego, travel_cosines("holonomic", cands), MOVING_SPEED["holonomic"], TURN_BACK["holonomic"])
+    angle = np.degrees(np.abs(np.arctan2(cands[:, 1], cands[:, 0])))  # from the heading = the velocity
+    back = (np.hypot(cands[:, 0], cands[:, 1]) > 0) & (angle > 143.2)
+    assert back.sum() == 16  # the headings at 146.25 and 168.75 degrees either side, 4 moving speeds each
+    np.testing.assert_array_equal(mask[0], back)
+    assert not mask[1].any()
+    np.testing.assert_array_equal(mask[2], back)
+
+
+@pytest.mark.parametrize("model", [HOLONOMIC, DIFF_DRIVE], ids=["holonomic", "diff-drive"])
+def test_the_controller_charges_the_reversal_cost_on_exactly_the_candidates_that_turn_back(model) -> None:
+    ego = _ego(vel=(0.4 * np.cos(0.3), 0.4 * np.sin(0.3)), heading=0.3)
+    nb = _nb([(0.8, 0.3), (-0.5, 0.6)], [(-0.3, 0.0), (0.1, -0.2)])
+    weights = CostWeights(goal=2.67, obstacle=19.9)
+    free = Controller(model, weights).evaluate(ego, nb)
+    charged = Controller(model, weights, reversal_cost=1.5).evaluate(ego, nb)
+    mask = reversal_mask(ego, travel_cosines(model.name, model.candidates()), MOVING_SPEED[model.name],
+                         TURN_BACK[model.name])
+    assert mask.any() and not mask.all()
+    np.testing.assert_allclose(charged.total - free.total, 1.5 * mask)
+    assert charged.best[0] == np.argmin(free.total[0] + 1.5 * mask[0])
 
 
 def test_the_reversal_cost_breaks_the_forward_back_limit_cycle_of_robots_that_block_each_other() -> None:

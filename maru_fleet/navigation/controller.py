@@ -24,19 +24,37 @@ WINDING_NORM = 1.0 / (0.1 * np.deg2rad(350.0)) ** 2
 # The published holonomic goal cost freezes after the closest approach; its differential-drive
 # variant sums the distances as they are (and computes a heading term it never adds).
 FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
-# A diff-drive robot slower than this (m/s) has no direction of travel to keep.
-MOVING_SPEED = 0.04
+# The reversal cost (not in the published controller) needs the direction a robot travels in: a
+# robot slower than MOVING_SPEED (m/s) keeps none, so noise on a standing robot reverses nothing. A
+# candidate turns back on that direction where the cosine of its angle to it is below TURN_BACK:
+# any backward candidate for a maru, which drives only along its heading; a holonomic candidate
+# more than about 143 degrees away (its chattering agents reverse to within 35 degrees).
+MOVING_SPEED = {"holonomic": 0.2, "diff-drive": 0.04}
+TURN_BACK = {"holonomic": -0.8, "diff-drive": 0.0}
 
 
-def reversal_mask(ego: EgoBatch, speeds: np.ndarray) -> np.ndarray:
-    """(B, C) True where a candidate's signed speed ``speeds`` (C,) reverses the ego's travel.
+def travel_cosines(model_name: str, candidates: np.ndarray) -> np.ndarray:
+    """(C,) cosine of each candidate's direction of travel to the heading, 0 for candidates that stand.
 
-    The signed speed is the observed velocity along the heading; a robot slower than
-    MOVING_SPEED keeps no direction, so noise on a standing robot's velocity reverses nothing.
+    A maru candidate (v, psi) drives along its heading, forward or back (+-1); a holonomic
+    candidate is a velocity (ux, uy) in the heading frame.
+    """
+    if model_name == "diff-drive":
+        return np.sign(candidates[:, 0])
+    speed = np.hypot(candidates[:, 0], candidates[:, 1])
+    return np.divide(candidates[:, 0], speed, out=np.zeros(len(candidates)), where=speed > 0.0)
+
+
+def reversal_mask(ego: EgoBatch, cosines: np.ndarray, moving_speed: float, turn_back: float) -> np.ndarray:
+    """(B, C) True where a candidate, of ``travel_cosines`` (C,), turns back on the ego's travel.
+
+    The travel is the observed velocity along the heading (a holonomic heading is its velocity's);
+    an ego slower than ``moving_speed`` has none, and a standing candidate (cosine 0) never turns
+    back, since ``turn_back`` <= 0.
     """
     along = ego.vel[:, 0] * np.cos(ego.heading) + ego.vel[:, 1] * np.sin(ego.heading)
-    moving = np.where(np.abs(along) > MOVING_SPEED, along, 0.0)
-    return moving[:, None] * speeds[None, :] < 0.0
+    travel = np.where(np.abs(along) > moving_speed, np.sign(along), 0.0)
+    return travel[:, None] * cosines[None, :] < turn_back
 
 
 def hold_at_goal(
@@ -114,10 +132,11 @@ class Controller:
     ) -> None:
         """``stop_within``: rollouts hold still once this close to the goal (None: the published rollout).
 
-        ``reversal_cost`` (diff-drive; 0 in the published controller) is added to every candidate
-        that reverses the robot's direction of travel. Without it two robots that block each other
-        can fall into a limit cycle, each step's best move undoing the last one (forward-left, then
-        back-right), until the episode times out.
+        ``reversal_cost`` (0 in the published controller) is added to every candidate that turns
+        back on the robot's direction of travel (``reversal_mask``). Without it robots that block
+        each other can fall into a limit cycle, each step's best move undoing the last: two marus
+        forward-left, then back-right, until the episode times out; holonomic agents in a jam
+        reversing at full speed every step while barely moving.
         """
         if mode not in MPC_MODES:
             raise ValueError(f"unknown MPC mode {mode!r}; use one of {', '.join(MPC_MODES)}")
@@ -137,7 +156,7 @@ class Controller:
         self._wind_w = weights.winding * WINDING_NORM
         self._freeze_goal = FREEZE_GOAL[model.name]
         self.reversal_cost = reversal_cost
-        self._signed_speeds = self.candidates[:, 0] if reversal_cost > 0.0 and model.name == "diff-drive" else None
+        self._travel_cosines = travel_cosines(model.name, self.candidates) if reversal_cost > 0.0 else None
 
     def travel_bound(self, ego: EgoBatch) -> np.ndarray:
         """(B,) a distance no candidate's rollout goes beyond: the holonomic rollout keeps the
@@ -194,8 +213,9 @@ class Controller:
                 raw = costs.winding_cost(w, targets, alphas, nb.valid, nb_weights)
                 winding = costs.shift_to_best(raw, self._wind_w)
             total += winding
-        if self._signed_speeds is not None:
-            total += self.reversal_cost * reversal_mask(ego, self._signed_speeds)
+        if self._travel_cosines is not None:
+            name = self.model.name
+            total += self.reversal_cost * reversal_mask(ego, self._travel_cosines, MOVING_SPEED[name], TURN_BACK[name])
         best = total.argmin(axis=-1)
         return Evaluation(total, goal, obstacle, winding, best, self._rollout.chosen(ego, best))
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from maru_fleet.navigation.controller import MPC_MODES, Controller, CostWeights
 from maru_fleet.navigation.planner import (
@@ -33,7 +33,9 @@ log = logging.getLogger(__name__)
 METHODS = ("vanilla", "tmpc", "wnum", "orca")
 REAL_TABLE = (-4.0, 3.6, -2.6, 2.6)  # the lab table in simulator units: xmin, xmax, ymin, ymax
 GOAL_TOLERANCE = {"holonomic": 0.15, "diff-drive": 0.30}  # as the published evaluation
-REVERSAL_COST = 8.0  # in the units of the shifted cost terms; chosen on generated chains (benchmarks/RESULTS.md)
+# In the units of the shifted cost terms; chosen on generated instances, never the benchmark files:
+# diff-drive on chains, holonomic on Random and Crossing sets of every N (benchmarks/RESULTS.md).
+REVERSAL_COST = {"holonomic": 1.0, "diff-drive": 8.0}
 
 
 class PlanSource(Protocol):
@@ -61,10 +63,19 @@ class NavConfig(BaseModel):
         "False: the published rollout, which runs on to the candidate's far aim point",
     )
     reversal_cost: float = Field(
-        default=REVERSAL_COST, ge=0.0,
-        description="diff-drive: cost of a candidate that reverses the direction of travel, which breaks "
-        "forward/back limit cycles between robots that block each other; 0: the published controller",
+        default=None, ge=0.0,
+        description="cost of a candidate that turns back on the direction of travel, which breaks limit "
+        "cycles between robots that block each other; unset: REVERSAL_COST of the kinematics; "
+        "0: the published controller",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _kinematics_reversal_cost(cls, data: Any) -> Any:
+        """An unset reversal cost is the kinematics' own: the two cost scales differ."""
+        if isinstance(data, dict) and data.get("reversal_cost") is None and data.get("kinematics") in REVERSAL_COST:
+            data = {**data, "reversal_cost": REVERSAL_COST[data["kinematics"]]}
+        return data
 
 
 @dataclass
