@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict
 
 from sim.batch import BatchResult, BatchSimulator
 from sim.instances import Instances
@@ -110,6 +111,25 @@ def make_navigator(
     return NavigatorSetup(navigator, weights_source or "given", weights_name, label, source)
 
 
+class ControllerRecord(BaseModel):
+    """How the MPC ran, so that a result says whether it is the published controller or ours."""
+
+    model_config = ConfigDict(frozen=True)
+
+    rollout_stops_at_goal: bool
+    reversal_cost: float
+
+    @property
+    def published(self) -> bool:
+        return not self.rollout_stops_at_goal and self.reversal_cost == 0.0
+
+    def describe(self) -> str:
+        if self.published:
+            return "published (rollouts run on past the goal, turning back is free)"
+        stop = "stop at" if self.rollout_stops_at_goal else "run on past"
+        return f"rollouts {stop} the goal, turning back costs {self.reversal_cost:g}"
+
+
 @dataclass
 class EvalReport:
     """Everything `maru eval` prints and writes."""
@@ -121,6 +141,14 @@ class EvalReport:
     result: BatchResult
     episodes: list[EpisodeResult]
     summary: Summary
+
+    @property
+    def controller(self) -> ControllerRecord | None:
+        """None for ORCA, which has no MPC."""
+        if self.method == "orca":
+            return None
+        cfg = self.setup.navigator.config
+        return ControllerRecord(rollout_stops_at_goal=cfg.rollout_stops_at_goal, reversal_cost=cfg.reversal_cost)
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -134,6 +162,8 @@ class EvalReport:
             "instances": self.instances.source,
             "judge": self.result.judge.model_dump(),
         }
+        if self.controller is not None:
+            out["controller"] = {**self.controller.model_dump(), "published": self.controller.published}
         if self.setup.planner is not None:
             out["planner"] = self.setup.planner
             out["planner_source"] = self.setup.planner_source

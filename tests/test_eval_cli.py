@@ -174,3 +174,17 @@ def test_default_configuration_is_named_in_the_output(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert data["weights_name"] == "published" and "weights 'published': published" in proc.stdout
+
+
+def test_the_published_controller_is_an_option_and_the_results_say_which_ran(tmp_path: Path) -> None:
+    runs = {}
+    for flag in ((), ("--published-controller",)):
+        out = tmp_path / f"r{len(flag)}.json"
+        proc = _maru("--method", "vanilla", "--instances", "crossing:3", "--robots", "7", "--json", str(out), *flag)
+        assert proc.returncode == 0, proc.stderr
+        runs[bool(flag)] = (json.loads(out.read_text()), proc.stdout)
+    (ours, ours_out), (published, published_out) = runs[False], runs[True]
+    assert ours["controller"] == {"rollout_stops_at_goal": True, "reversal_cost": 1.0, "published": False}
+    assert published["controller"] == {"rollout_stops_at_goal": False, "reversal_cost": 0.0, "published": True}
+    assert "turning back costs 1" in ours_out and "controller: published" in published_out
+    assert [e["time"] for e in ours["episodes"]] != [e["time"] for e in published["episodes"]]

@@ -43,6 +43,11 @@ def register(app: typer.Typer) -> None:
         weights_file: Optional[Path] = typer.Option(
             None, help="weights file to read configurations from (default: the shipped weights.json)"
         ),
+        published_controller: bool = typer.Option(
+            False, "--published-controller",
+            help="the MPC as the published code runs it: rollouts run on past the goal and turning back "
+            "is free (default: rollouts stop at the goal and turning back costs; see the README)",
+        ),
     ) -> None:
         """Evaluate a method on instance files or generated instances; print a summary table."""
         from rich.console import Console
@@ -75,7 +80,7 @@ def register(app: typer.Typer) -> None:
                 report = evaluate(
                     method, kinematics, inst, seed=seed, judge=judge, allow_untrained=allow_untrained,
                     progress=lambda k: bar.advance(task, k), weights_name=weights,
-                    weights_path=weights_file, planner_path=planner,
+                    weights_path=weights_file, planner_path=planner, published_controller=published_controller,
                 )
         except EvaluationError as exc:
             _fail(str(exc))
@@ -98,6 +103,8 @@ def register(app: typer.Typer) -> None:
         named = report.setup.weights_name
         weights_label = f"weights {named!r}" if named else "weights"
         console.print(f"{weights_label}: {report.setup.weights_source}", soft_wrap=True, markup=False)
+        if report.controller is not None:
+            console.print(f"controller: {report.controller.describe()}")
         if report.setup.planner is not None:
             shown = "UNTRAINED" if report.setup.planner == "untrained" else report.setup.planner
             console.print(f"planner: {shown} ({report.setup.planner_source})")

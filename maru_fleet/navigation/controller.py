@@ -28,7 +28,8 @@ FREEZE_GOAL = {"holonomic": True, "diff-drive": False}
 # robot slower than MOVING_SPEED (m/s) keeps none, so noise on a standing robot reverses nothing. A
 # candidate turns back on that direction where the cosine of its angle to it is below TURN_BACK:
 # any backward candidate for a maru, which drives only along its heading; a holonomic candidate
-# more than about 143 degrees away (its chattering agents reverse to within 35 degrees).
+# more than about 143 degrees away (agents chattering in a jam turn back to within 35 degrees of
+# straight back).
 MOVING_SPEED = {"holonomic": 0.2, "diff-drive": 0.04}
 TURN_BACK = {"holonomic": -0.8, "diff-drive": 0.0}
 
