@@ -8,10 +8,10 @@ Prints, per instance file: our WNumMPC, the published WNumMPC (read from
 ../shared/benchmarks/README.md), our Vanilla MPC and T-MPC (success % / mean extra time, the
 published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes'
 successes, Wilcoxon signed-rank p-values on their extra times (where successes tie, time is the
-difference left), and which of the issue's targets hold. The diff-drive file runs twice: ideal, and with the
-simulated driver's imperfections (noise, quantisation, dropouts, one period of latency,
-wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results are
-cached under --cache, keyed by file, method, setting and the simulation's code.
+difference left), and which of the issue's targets hold. The diff-drive file runs twice: ideal,
+and with the simulated driver's imperfections (noise, quantisation, dropouts, one period of
+latency, wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results
+are cached under --cache, keyed by file, method, setting and the code (this script's included).
 """
 
 from __future__ import annotations
