@@ -5,9 +5,9 @@
 Runs every holonomic file (N = 3, 5, 7, 9; Random and Crossing) and maru-n7-continuous.npy
 (diff-drive) with the authors' weights (the "published" configurations in
 maru_fleet/navigation/weights.json, whatever a setting's default) and the published code's MPC
-(its rollout runs on past the goal, ours stops there; its diff-drive robots reverse at no cost),
-and prints a Markdown table
-of ours beside the published numbers read from ../shared/benchmarks/README.md.
+(its rollout runs on past the goal, ours stops there; its robots turn back at no cost), and
+prints a Markdown table of ours beside the published numbers read from
+../shared/benchmarks/README.md.
 """
 
 from __future__ import annotations

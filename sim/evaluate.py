@@ -23,6 +23,28 @@ class EvaluationError(ValueError):
     """A method/setting combination that cannot be evaluated; the message says why."""
 
 
+class ControllerRecord(BaseModel):
+    """How the MPC ran, so that a result says whether it is the published controller or ours."""
+
+    model_config = ConfigDict(frozen=True)
+
+    rollout_stops_at_goal: bool
+    reversal_cost: float
+
+    @property
+    def published(self) -> bool:
+        return self == PUBLISHED_CONTROLLER
+
+    def describe(self) -> str:
+        if self.published:
+            return "published (rollouts run on past the goal, turning back is free)"
+        stop = "stop at" if self.rollout_stops_at_goal else "run on past"
+        return f"rollouts {stop} the goal, turning back costs {self.reversal_cost:g}"
+
+
+PUBLISHED_CONTROLLER = ControllerRecord(rollout_stops_at_goal=False, reversal_cost=0.0)
+
+
 @dataclass(frozen=True)
 class NavigatorSetup:
     """A ready Navigator and how to label it in reports."""
@@ -65,7 +87,7 @@ def make_navigator(
         raise EvaluationError(f"unknown kinematics {kinematics!r}: use one of {', '.join(KINEMATICS)}")
     overrides: dict[str, Any] = {"goal_tolerance": judge.goal_threshold, "dt": judge.dt}
     if published_controller:
-        overrides.update(rollout_stops_at_goal=False, reversal_cost=0.0)
+        overrides.update(PUBLISHED_CONTROLLER.model_dump())
     if kinematics == "diff-drive":
         overrides["table"] = nav.REAL_TABLE  # the published maru code keeps its MPC on the table
     if method == "orca" and weights_name is not None:
@@ -109,25 +131,6 @@ def make_navigator(
         else:
             source = str(meta.get("training") or "shipped planner") if trained else "random initialisation"
     return NavigatorSetup(navigator, weights_source or "given", weights_name, label, source)
-
-
-class ControllerRecord(BaseModel):
-    """How the MPC ran, so that a result says whether it is the published controller or ours."""
-
-    model_config = ConfigDict(frozen=True)
-
-    rollout_stops_at_goal: bool
-    reversal_cost: float
-
-    @property
-    def published(self) -> bool:
-        return not self.rollout_stops_at_goal and self.reversal_cost == 0.0
-
-    def describe(self) -> str:
-        if self.published:
-            return "published (rollouts run on past the goal, turning back is free)"
-        stop = "stop at" if self.rollout_stops_at_goal else "run on past"
-        return f"rollouts {stop} the goal, turning back costs {self.reversal_cost:g}"
 
 
 @dataclass
