@@ -158,6 +158,7 @@ class Controller:
         self._freeze_goal = FREEZE_GOAL[model.name]
         self.reversal_cost = reversal_cost
         self._travel_cosines = travel_cosines(model.name, self.candidates) if reversal_cost > 0.0 else None
+        self._moving_speed, self._turn_back = MOVING_SPEED[model.name], TURN_BACK[model.name]
 
     def travel_bound(self, ego: EgoBatch) -> np.ndarray:
         """(B,) a distance no candidate's rollout goes beyond: the holonomic rollout keeps the
@@ -215,8 +216,8 @@ class Controller:
                 winding = costs.shift_to_best(raw, self._wind_w)
             total += winding
         if self._travel_cosines is not None:
-            name = self.model.name
-            total += self.reversal_cost * reversal_mask(ego, self._travel_cosines, MOVING_SPEED[name], TURN_BACK[name])
+            turns_back = reversal_mask(ego, self._travel_cosines, self._moving_speed, self._turn_back)
+            np.add(total, self.reversal_cost, out=total, where=turns_back)
         best = total.argmin(axis=-1)
         return Evaluation(total, goal, obstacle, winding, best, self._rollout.chosen(ego, best))
 
