@@ -8,7 +8,8 @@ Prints, per instance file: our WNumMPC, the published WNumMPC (read from
 ../shared/benchmarks/README.md), our Vanilla MPC and T-MPC (success % / mean extra time, the
 published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes'
 successes, Wilcoxon signed-rank p-values on their extra times (where successes tie, time is the
-difference left), and which of the issue's targets hold. The diff-drive file runs twice: ideal,
+difference left), and which of the issue's targets hold ("ahead" of a baseline: more successes,
+or as many and significantly faster). The diff-drive file runs twice: ideal,
 and with the simulated driver's imperfections (noise, quantisation, dropouts, one period of
 latency, wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results
 are cached under --cache, keyed by file, method, setting and the code (this script's included).
@@ -25,7 +26,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest, wilcoxon
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 from maru_fleet.navigation.navigator import make_navigator  # noqa: E402
 from maru_fleet.navigation.planner import Planner, load_planner, planner_filename  # noqa: E402
 from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E402
+from maru_fleet.report.stats import ahead, mcnemar_exact, wilcoxon_signed_rank  # noqa: E402
 from sim.batch import BatchSimulator  # noqa: E402
 from sim.instances import load, shared_benchmarks  # noqa: E402
 from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
@@ -60,8 +61,7 @@ def published_table(readme: Path) -> dict[tuple[int, str], dict[str, tuple[float
 
 def mcnemar(a: np.ndarray, b: np.ndarray) -> float:
     """Exact McNemar p-value on paired per-episode successes."""
-    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
-    return 1.0 if only_a + only_b == 0 else float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
+    return mcnemar_exact(int((a & ~b).sum()), int((~a & b).sum()))
 
 
 def paired_time(ours: list[float], theirs: list[float]) -> str:
@@ -69,7 +69,7 @@ def paired_time(ours: list[float], theirs: list[float]) -> str:
     diff = np.asarray(ours) - np.asarray(theirs)
     if not np.any(diff):
         return "equal"
-    return f"wnum {'faster' if diff.mean() < 0 else 'slower'} p {wilcoxon(diff).pvalue:.2g}"
+    return f"wnum {'faster' if diff.mean() < 0 else 'slower'} p {wilcoxon_signed_rank(ours, theirs):.2g}"
 
 
 def simulation_digest() -> bytes:
@@ -186,8 +186,8 @@ def targets(out: dict[str, dict]) -> str:
                 for base in ("vanilla", "tmpc"):
                     b = out[name]["results"].get(base)
                     if b:
-                        ahead = w["success_rate"] > b["success_rate"]
-                        lines.append(f"  {name}: ahead of {base}: {'ok' if ahead else 'MISSED'}")
+                        ok, why = ahead(w["success"], b["success"], w["episode_extra"], b["episode_extra"])
+                        lines.append(f"  {name}: ahead of {base} ({why}): {'ok' if ok else 'MISSED'}")
     for name, goal in (("maru-n7-continuous", 0.99), ("maru-n7-continuous+imperfect", 0.97)):
         w = wnum(name)
         if w:

@@ -18,6 +18,7 @@ from maru_fleet.report.build import build_report
 from maru_fleet.report.episodes import EpisodeFileError, load_episodes, load_many
 from maru_fleet.report.markdown import mixed_instance_sets
 from maru_fleet.report.stats import (
+    ahead,
     compare_methods,
     mcnemar_exact,
     success_drop,
@@ -66,6 +67,23 @@ def test_wilcoxon_signed_rank_on_a_small_paired_sample() -> None:
     assert wilcoxon_signed_rank([1.0, 2.0], [1.0, 2.0]) == 1.0
     with pytest.raises(ValueError):
         wilcoxon_signed_rank([1.0], [1.0, 2.0])
+
+
+def test_ahead_decides_on_successes_then_on_paired_time() -> None:
+    times = [3.5, 4.2, 2.7, 5.0, 4.5, 3.9]
+    base = [3.0] * 6
+    everyone = [True] * 6
+    # One more success is ahead whatever the times; one fewer is behind.
+    ok, why = ahead([True] * 6, [True] * 5 + [False], times, base)
+    assert ok and why == "more successes, McNemar p 1"
+    assert not ahead([True] * 5 + [False], everyone, base, times)[0]
+    # Tied successes: faster decides, only where Wilcoxon rejects at alpha (p = 4 / 64 here).
+    assert ahead(everyone, everyone, base, times) == (False, "same successes, faster, Wilcoxon p 0.062")
+    assert ahead(everyone, everyone, base, times, alpha=0.1)[0]
+    assert not ahead(everyone, everyone, times, base, alpha=0.1)[0]
+    assert ahead(everyone, everyone, base, base) == (False, "same successes and times")
+    with pytest.raises(ValueError):
+        ahead([True], [True, False], [1.0], [1.0, 2.0])
 
 
 # --- synthetic results -------------------------------------------------------------------------

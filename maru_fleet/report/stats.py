@@ -54,6 +54,27 @@ def wilcoxon_signed_rank(a: Sequence[float], b: Sequence[float]) -> float | None
     return float(stats.wilcoxon(x, y, alternative="two-sided").pvalue)
 
 
+def ahead(ours: Sequence[bool], theirs: Sequence[bool], ours_time: Sequence[float],
+          theirs_time: Sequence[float], alpha: float = 0.05) -> tuple[bool, str]:
+    """Whether a method is ahead of another on paired episodes, and on what grounds.
+
+    More successes decide. Where they tie (both at 100%, say) the paper's other figure decides:
+    faster on the paired extra times, significantly so by Wilcoxon at alpha.
+    """
+    a, b = np.asarray(ours, dtype=bool), np.asarray(theirs, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples differ in length: {a.size} and {b.size}")
+    if a.sum() != b.sum():
+        p = mcnemar_exact(int((a & ~b).sum()), int((~a & b).sum()))
+        return bool(a.sum() > b.sum()), f"{'more' if a.sum() > b.sum() else 'fewer'} successes, McNemar p {p:.2g}"
+    diff = np.subtract(ours_time, theirs_time, dtype=float)
+    if not np.any(diff):
+        return False, "same successes and times"
+    p_time = wilcoxon_signed_rank(ours_time, theirs_time)
+    faster = bool(diff.mean() < 0)
+    return faster and p_time < alpha, f"same successes, {'faster' if faster else 'slower'}, Wilcoxon p {p_time:.2g}"
+
+
 @dataclass(frozen=True)
 class Rate:
     count: int
