@@ -401,6 +401,24 @@ def test_every_convention_field_maru_train_sets_is_written_back_as_a_real_option
         assert parsed[option.removeprefix("--").replace("-", "_")] == changed[name], name
 
 
+def test_maru_train_offers_the_settings_own_defaults():
+    """`maru train` with no options trains what TrainSettings, PPOConfig and ConventionPrior describe."""
+    import typer.main
+
+    from deploy.cli import app
+    from sim.train.settings import CONVENTION_OPTIONS, ConventionPrior
+
+    parsed = typer.main.get_command(app).commands["train"].make_context("train", []).params
+    defaults, prior = TrainSettings(kinematics="holonomic", robots=3), ConventionPrior()
+    assert (parsed["episodes"], parsed["eval_every"], parsed["eval_episodes"]) == (
+        defaults.episodes_per_rollout, defaults.eval_every, defaults.eval_episodes)
+    assert (parsed["arch"], parsed["seed"], parsed["log_std_init"]) == (defaults.arch, defaults.seed, defaults.log_std_init)
+    assert (parsed["lr"], parsed["entropy"], parsed["minibatch"]) == (
+        defaults.ppo.lr, defaults.ppo.entropy_coef, defaults.ppo.minibatch)
+    for name, option in CONVENTION_OPTIONS.items():
+        assert parsed[option.removeprefix("--").replace("-", "_")] == getattr(prior, name), name
+
+
 def test_prior_fit_reproduces_the_convention_and_starts_the_log(tmp_path):
     from sim.train.prior import ConventionPrior, convention_actions, convention_observations
 

@@ -4,70 +4,60 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
+from pydantic import BaseModel
+
+from sim.train.settings import CONVENTION_OPTIONS, ConventionPrior, PPOConfig, TrainSettings
+
+_FIELDS = TrainSettings.model_fields
+
+
+def _option(model: type[BaseModel], field: str, *flags: str, prefix: str = "") -> Any:
+    """A typer option whose default and help are the settings field's own."""
+    info = model.model_fields[field]
+    return typer.Option(info.default, *flags, help=prefix + (info.description or ""))
+
+
+def _convention(field: str) -> Any:
+    return _option(ConventionPrior, field, CONVENTION_OPTIONS[field], prefix="convention: ")
 
 
 def train(
     kinematics: str = typer.Option("diff-drive", help="holonomic or diff-drive"),
     robots: int = typer.Option(7, "--robots", "-n", help="agents per episode (one Planner per N)"),
     iterations: int = typer.Option(
-        None, help="PPO iterations: one batch rollout and one update each [default 40; with --resume, as saved]"
+        None, help=f"{_FIELDS['iterations'].description} (default {_FIELDS['iterations'].default}; with --resume, as saved)"
     ),
-    episodes: int = typer.Option(48, "--episodes-per-rollout", help="Random episodes simulated together per rollout"),
-    arch: str = typer.Option(
-        "mlp", help="actor: mlp (the published network) or pairwise (one shared network per neighbour, any fleet size)"
-    ),
-    seed: int = typer.Option(0, help="same seed and settings give the same curve"),
+    episodes: int = _option(TrainSettings, "episodes_per_rollout", "--episodes-per-rollout"),
+    arch: str = _option(TrainSettings, "arch"),
+    seed: int = _option(TrainSettings, "seed"),
     out: Path = typer.Option(None, help="run directory (default runs/train-KIN-nN-sSEED)"),
     resume: bool = typer.Option(
         False, "--resume", help="continue the run in --out with its saved settings (only --iterations may change)"
     ),
-    domain_randomisation: bool = typer.Option(
-        False, "--domain-randomisation", help="randomise noise, quantisation, latency, wheels, dropouts"
-    ),
+    domain_randomisation: bool = _option(TrainSettings, "domain_randomisation", "--domain-randomisation"),
     convention_prior: bool = typer.Option(
         False, "--convention-prior",
         help="first fit the actor to the passing convention (close neighbours ahead passed counter-clockwise), then PPO",
     ),
-    convention_target: float = typer.Option(
-        0.3, help="convention: target winding number (turns) of every engaged neighbour; larger passes more decisively"
-    ),
-    convention_near: float = typer.Option(
-        0.8, help="convention: engage neighbours ahead closer than this surface gap"
-    ),
-    convention_course: float = typer.Option(
-        0.0, help="convention: also engage neighbours on a collision course within this many seconds (0: off)"
-    ),
-    convention_clearance: float = typer.Option(
-        0.5, help="convention: a course passing closer than this surface gap is a collision course"
-    ),
-    convention_side_band: float = typer.Option(
-        0.0, help="convention: courses missing the ego by more than this keep their side; nearer ones go counter-clockwise "
-        "(0: all counter-clockwise)",
-    ),
-    convention_side_own_speed: float = typer.Option(
-        0.0, help="convention: the passing side follows the ego's own velocity, fully from this speed on, instead of "
-        "its intended one (0: always the intended one)",
-    ),
-    convention_close_gap: float = typer.Option(
-        0.0, help="convention: neighbours closer than this surface gap get a smaller target (0: never)"
-    ),
-    convention_close_floor: float = typer.Option(
-        0.5, help="convention: the fraction of the target left at contact, with --convention-close-gap"
-    ),
-    convention_fit_steps: int = typer.Option(
-        400, help="convention: Adam steps of the actor's fit (more follow the rule more closely on unseen geometry)"
-    ),
-    convention_anchor: float = typer.Option(
-        0.0, help="convention: weight of its imitation loss kept in every PPO update, so PPO deviates only where it pays"
-    ),
-    log_std_init: float = typer.Option(-0.5, help="initial log standard deviation of the policy (before the tanh)"),
-    eval_every: int = typer.Option(5, help="iterations between held-out evaluations"),
-    eval_episodes: int = typer.Option(50, help="held-out Random episodes per evaluation"),
-    lr: float = typer.Option(2e-4, help="Adam learning rate"),
-    entropy: float = typer.Option(3e-3, help="entropy bonus coefficient"),
-    minibatch: int = typer.Option(4096, help="PPO minibatch size (decisions)"),
+    convention_target: float = _convention("target"),
+    convention_near: float = _convention("engage_gap"),
+    convention_course: float = _convention("course_horizon"),
+    convention_clearance: float = _convention("course_clearance"),
+    convention_side_band: float = _convention("side_band"),
+    convention_side_own_speed: float = _convention("side_own_speed"),
+    convention_close_gap: float = _convention("close_gap"),
+    convention_close_floor: float = _convention("close_floor"),
+    convention_fit_steps: int = _convention("steps"),
+    convention_anchor: float = _convention("anchor"),
+    log_std_init: float = _option(TrainSettings, "log_std_init"),
+    eval_every: int = _option(TrainSettings, "eval_every"),
+    eval_episodes: int = _option(TrainSettings, "eval_episodes"),
+    lr: float = _option(PPOConfig, "lr"),
+    entropy: float = _option(PPOConfig, "entropy_coef", "--entropy"),
+    minibatch: int = _option(PPOConfig, "minibatch"),
     ship: bool = typer.Option(
         False, "--ship", help="copy the best evaluated planner (best.npz) into the package (loaded by default)"
     ),
@@ -77,11 +67,9 @@ def train(
     from pydantic import ValidationError
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from sim.train.ppo import PPOConfig
     from sim.judge import JudgeSettings
-    from sim.train.prior import ConventionPrior
     from sim.train.shipping import ship_planner
-    from sim.train.trainer import Trainer, TrainError, TrainSettings
+    from sim.train.trainer import Trainer, TrainError
 
     torch.set_num_threads(1)
     suffix = ("-dr" if domain_randomisation else "") + ("-prior" if convention_prior else "")
@@ -96,7 +84,7 @@ def train(
                 robots=robots,
                 arch=arch,
                 seed=seed,
-                iterations=iterations or 40,
+                iterations=iterations or _FIELDS["iterations"].default,
                 episodes_per_rollout=episodes,
                 eval_every=eval_every,
                 eval_episodes=eval_episodes,

@@ -11,24 +11,9 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-
-class PPOConfig(BaseModel):
-    """PPO hyper-parameters (defaults from the paper and the published implementation)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    gamma: float = Field(0.95, gt=0.0, le=1.0, description="discount per Planner period")
-    gae_lambda: float = Field(0.9, ge=0.0, le=1.0)
-    clip: float = Field(0.1, gt=0.0)
-    epochs: int = Field(4, ge=1)
-    lr: float = Field(2e-4, gt=0.0)
-    minibatch: int = Field(4096, ge=1)
-    entropy_coef: float = Field(3e-3, ge=0.0)
-    value_coef: float = Field(0.5, ge=0.0)
-    max_grad_norm: float = Field(0.5, gt=0.0)
+from sim.train.settings import PPOConfig
 
 
 class Policy(Protocol):

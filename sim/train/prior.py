@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import NEIGHBOUR_FEATURES, PAD_DISTANCE, SELF_FEATURES, actions_to_plan
@@ -28,6 +27,7 @@ from maru_fleet.navigation.planner_net import PairwisePlannerNet, PlannerNet
 from sim.batch import BatchSimulator, StepRecord
 from sim.instances import generate
 from sim.judge import JudgeSettings
+from sim.train.settings import ConventionPrior
 
 _GAP = 5  # neighbour feature: centre distance minus both radii
 _AHEAD = 0  # neighbour feature: relative x in the goal-aligned frame
@@ -35,42 +35,6 @@ _RADIUS = 4  # neighbour feature: its radius
 _EGO_RADIUS = 3  # self feature
 _GOAL_DISTANCE = 4  # self feature
 _AT_GOAL = 0.3  # an ego this close to its goal is taken to stand still
-
-
-class ConventionPrior(BaseModel):
-    """The convention and how the actor is fitted to it."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    target: float = Field(0.3, gt=-1.0, lt=1.0, description="target winding number for every engaged neighbour")
-    engage_gap: float = Field(0.8, gt=0.0, description="neighbours closer than this (surface gap) are engaged")
-    behind: float = Field(0.1, ge=0.0, description="engage neighbours up to this far behind the ego")
-    course_horizon: float = Field(
-        0.0, ge=0.0, description="also engage farther neighbours on a collision course within this many seconds (0: off)"
-    )
-    course_clearance: float = Field(0.5, gt=0.0, description="a course passing closer than this (surface gap) is a collision course")
-    course_speed: float = Field(0.8, gt=0.0, description="the ego's intended speed towards its goal when courses are projected")
-    side_band: float = Field(
-        0.0, ge=0.0,
-        description="neighbours whose course misses the ego by more than this (centres) keep the side they pass on; "
-        "nearer ties are passed counter-clockwise (0: every one counter-clockwise)",
-    )
-    side_own_speed: float = Field(
-        0.0, ge=0.0,
-        description="the passing side takes the ego's own velocity instead of its intended one, fully once it moves "
-        "this fast (0: always the intended one)",
-    )
-    close_gap: float = Field(
-        0.0, ge=0.0, description="targets shrink for neighbours closer than this surface gap (0: never)"
-    )
-    close_floor: float = Field(0.5, gt=0.0, le=1.0, description="the fraction of the target left at contact")
-    episodes: int = Field(64, ge=1, description="Random episodes whose observations the actor is fitted on")
-    steps: int = Field(400, ge=1, description="Adam steps of the fit")
-    lr: float = Field(1e-3, gt=0.0)
-    squash: float = Field(0.9, gt=0.0, lt=1.0, description="regression targets are atanh of actions clipped to +-this")
-    anchor: float = Field(
-        0.0, ge=0.0, description="weight of the fit's loss kept in every PPO update (0: the fit is only the start)"
-    )
 
 
 def _closest_approach(rel: np.ndarray, vel: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

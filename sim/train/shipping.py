@@ -8,24 +8,12 @@ from pathlib import Path
 
 from maru_fleet.navigation.planner import PLANNERS_DIR, Planner, planner_filename
 from sim.train.logbook import read_rows
-from sim.train.prior import ConventionPrior
+from sim.train.settings import CONVENTION_OPTIONS, ConventionPrior
 
 MAX_BYTES = 1_000_000
-# Each ConventionPrior field that `maru train` sets, and its option. A field is written when it
-# differs from its default, or always (the engage gap), or with the field it qualifies (the
-# clearance with the course, the floor with the close gap), so a record reads as it was typed.
-CONVENTION_OPTIONS = {
-    "engage_gap": "--convention-near",
-    "target": "--convention-target",
-    "course_horizon": "--convention-course",
-    "course_clearance": "--convention-clearance",
-    "side_band": "--convention-side-band",
-    "side_own_speed": "--convention-side-own-speed",
-    "close_gap": "--convention-close-gap",
-    "close_floor": "--convention-close-floor",
-    "steps": "--convention-fit-steps",
-    "anchor": "--convention-anchor",
-}
+# A field is written when it differs from its default, or always (the engage gap), or with the
+# field it qualifies (the clearance with the course, the floor with the close gap), so a record
+# reads as it was typed.
 NOT_OPTIONS = {"behind", "course_speed", "episodes", "lr", "squash"}  # course_speed follows --kinematics
 _ALWAYS = {"engage_gap"}
 _WITH = {"course_clearance": "course_horizon", "close_floor": "close_gap"}

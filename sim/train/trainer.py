@@ -12,11 +12,9 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation.navigator import make_navigator
 from maru_fleet.navigation.planner import Planner, planner_filename
@@ -27,10 +25,11 @@ from sim.judge import COLLISION, SUCCESS, JudgeSettings
 from sim.metrics import summarize
 from sim.train.critic_features import critic_size
 from sim.train.logbook import plot_curve, write_rows
-from sim.train.ppo import PPO, Critic, PPOConfig
-from sim.train.prior import ConventionPrior, convention_observations, convention_targets, imitate
+from sim.train.ppo import PPO, Critic
+from sim.train.prior import convention_observations, convention_targets, imitate
 from sim.train.randomisation import imperfect_run
 from sim.train.rollout import PlannerPolicy, RolloutRecorder, SamplingActor, to_batch
+from sim.train.settings import TrainSettings
 
 log = logging.getLogger(__name__)
 
@@ -43,29 +42,6 @@ BEST_PLANNER = "best.npz"
 
 class TrainError(RuntimeError):
     """A training run that cannot start or resume; the message says what to do."""
-
-
-class TrainSettings(BaseModel):
-    """Everything that determines a training run (recorded next to the shipped weights)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    kinematics: Literal["holonomic", "diff-drive"]
-    robots: int = Field(ge=2)
-    arch: Literal["mlp", "pairwise"] = Field("mlp", description="actor architecture (see maru_fleet.navigation.planner)")
-    seed: int = 0
-    iterations: int = Field(ge=1, description="PPO iterations (one rollout + update each)")
-    episodes_per_rollout: int = Field(64, ge=1, description="episodes simulated together per rollout")
-    eval_every: int = Field(5, ge=1)
-    eval_episodes: int = Field(50, ge=1)
-    log_std_init: float = -0.5
-    domain_randomisation: bool = False
-    prior: ConventionPrior | None = Field(None, description="fit the actor to a passing convention before PPO")
-    ppo: PPOConfig = PPOConfig()
-
-    @property
-    def agent_episodes(self) -> int:
-        return self.iterations * self.episodes_per_rollout * self.robots
 
 
 def _seed(*parts: int) -> int:
