@@ -28,7 +28,7 @@ def register(app: typer.Typer) -> None:
         fleet_size: Optional[int] = typer.Option(None, help="robots in the fleet (picks weights and planner); default: from --config, else 7"),
         wheels: Optional[Path] = typer.Option(None, help="wheel calibration file of this robot (default: the published fit)"),
         planner: Optional[Path] = typer.Option(None, help="trained planner weights (.npz) for wnum"),
-        allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
+        allow_untrained: bool = typer.Option(False, "--allow-untrained", help="let wnum run an untrained planner (labelled UNTRAINED)"),
         weights: Optional[str] = typer.Option(None, help="named cost-weights configuration (default: from --config, else the setting's default)"),
         period: Optional[float] = typer.Option(None, help="control period in fleet seconds (default 0.1)"),
         prefix: PrefixOption = None,

@@ -116,7 +116,7 @@ def register(app: typer.Typer) -> None:
     @calibrate.command("table")
     def table(
         images: list[Path] = typer.Argument(..., help="camera frames of markers at known table positions"),
-        known: Path = typer.Option(..., help="YAML {marker_id: [x, y]}: marker centres on the table, world units"),
+        known: Path = typer.Option(..., help="YAML {marker_id: \\[x, y]}: marker centres on the table, world units"),
         intrinsics: Optional[Path] = typer.Option(None, help="camera calibration (strongly advised)"),
         dictionary: str = typer.Option("4X4_50", help="ArUco dictionary of the markers"),
         out: Path = typer.Option(Path("table.json"), help="calibration file to write"),
@@ -153,7 +153,7 @@ def register(app: typer.Typer) -> None:
     @calibrate.command("projector")
     def projector(
         points: Optional[Path] = typer.Option(None, help="CSV px_x,px_y,x,y: robot-reported pixels at known table points"),
-        from_camera: bool = typer.Option(False, help="pair the robots' reports with where the camera sees them"),
+        from_camera: bool = typer.Option(False, "--from-camera", help="pair the robots' reports with where the camera sees them"),
         seconds: float = typer.Option(3.0, help="with --from-camera: how long to collect (robots stand still)"),
         camera: str = typer.Option("top", help="with --from-camera: the camera's name"),
         intrinsics: Optional[Path] = typer.Option(None, help="with --from-camera: camera calibration"),

@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         name: Optional[str] = typer.Option(None, "--name", help="camera name in the key space (default: top)"),
         dictionary: Optional[str] = typer.Option(None, help="ArUco dictionary of the robots' markers (default 4X4_50)"),
         fps: Optional[float] = typer.Option(None, help="frame rate of a video file (default: its own) or of the sim camera"),
-        loop: bool = typer.Option(False, help="replay a video file from the start when it ends"),
+        loop: bool = typer.Option(False, "--loop", help="replay a video file from the start when it ends"),
         max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
         intrinsics: Optional[Path] = typer.Option(None, help="camera calibration, for the status line"),
         table: Optional[Path] = typer.Option(None, help="table calibration, for the status line"),

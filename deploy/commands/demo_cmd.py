@@ -20,7 +20,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, help="seed of the generated session (maru recipe: circle radius 1.5)"),
         speed: float = typer.Option(1.0, help="simulation seconds per wall second"),
         method: Optional[str] = typer.Option(None, help="auto (default: wnum if trained weights exist, else vanilla), vanilla, tmpc, wnum, orca"),
-        allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
+        allow_untrained: bool = typer.Option(False, "--allow-untrained", help="let wnum run an untrained planner (labelled UNTRAINED)"),
         config: Optional[Path] = typer.Option(None, "--config", help=f"simulated lab to start from (default {DEFAULT_CONFIG.name})"),
         run_dir: Optional[Path] = typer.Option(None, help="where logs and results go (default runs/demo-DATE-TIME)"),
     ) -> None:

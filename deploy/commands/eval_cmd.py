@@ -32,10 +32,10 @@ def register(app: typer.Typer) -> None:
             None, help="wnum: a Planner file (from maru train) instead of the shipped one for this setting"
         ),
         allow_untrained: bool = typer.Option(
-            False, help="run wnum with an untrained planner when none is shipped (labelled UNTRAINED)"
+            False, "--allow-untrained", help="run wnum with an untrained planner when none is shipped (labelled UNTRAINED)"
         ),
         physical_collision: bool = typer.Option(
-            False, help="diff-drive: judge collisions at the physical 0.30, not the coded 0.40"
+            False, "--physical-collision", help="diff-drive: judge collisions at the physical 0.30, not the coded 0.40"
         ),
         weights: Optional[str] = typer.Option(
             None, help="named cost-weights configuration (e.g. published); default: the setting's default"

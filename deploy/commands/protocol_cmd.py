@@ -119,7 +119,7 @@ def register(app: typer.Typer) -> None:
     def encode_command(
         name: str = typer.Argument(..., help="packet name, see `maru protocol list`"),
         assignments: Optional[list[str]] = typer.Argument(None, help="FIELD=VALUE ..."),
-        old_firmware: bool = typer.Option(False, help="older firmware: no wheel flag / boot byte"),
+        old_firmware: bool = typer.Option(False, "--old-firmware", help="older firmware: no wheel flag / boot byte"),
         hex_out: bool = typer.Option(False, "--hex", help="print hex to stdout (the default without --out)"),
         out: Optional[Path] = typer.Option(None, help="write the raw frame to this file"),
     ) -> None:

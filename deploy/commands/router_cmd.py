@@ -14,7 +14,7 @@ from deploy.stack_options import fail, stop_on_signals
 if TYPE_CHECKING:
     from maru_fleet.bus.security import SecureBusConfig
 
-LISTEN_HELP = "endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447 for the whole lab"
+LISTEN_HELP = "endpoint to listen on (repeatable), e.g. tls/0.0.0.0:7447 for the whole lab (default tcp/127.0.0.1:7447)"
 
 
 def serve(config: SecureBusConfig, stop: threading.Event) -> None:

@@ -68,7 +68,7 @@ def register(app: typer.Typer) -> None:
         driver: Optional[str] = typer.Option(None, "--driver", help="sim or serial (default: the configuration's)"),
         robots: Optional[int] = typer.Option(None, "--robots", help="robots in the session (sim: ids 1..N; serial: the first N)"),
         method: Optional[str] = typer.Option(None, "--method", help="auto, vanilla, tmpc, wnum or orca (default: the configuration's)"),
-        allow_untrained: bool = typer.Option(False, help="let wnum run an untrained planner (labelled UNTRAINED)"),
+        allow_untrained: bool = typer.Option(False, "--allow-untrained", help="let wnum run an untrained planner (labelled UNTRAINED)"),
         seed: int = typer.Option(0, help="seed of generated instances (maru recipe)"),
         results: Optional[Path] = typer.Option(None, "--results", help="results file, one JSON line per episode (default RUN_DIR/results.jsonl)"),
         resume: Optional[Path] = typer.Option(None, "--resume", help="continue the interrupted session of this results file"),
@@ -78,7 +78,7 @@ def register(app: typer.Typer) -> None:
         on: Optional[str] = typer.Option(None, "--on", help="after an outcome: e.g. collision=pause,lost=reposition "
                                          "(actions continue, reposition, pause; default success=continue, "
                                          "collision/timeout=reposition, tipped/lost=pause)"),
-        teleport: bool = typer.Option(False, help="sim: teleport to each episode's starts instead of driving there"),
+        teleport: bool = typer.Option(False, "--teleport", help="sim: teleport to each episode's starts instead of driving there"),
         occlude: Optional[str] = typer.Option(None, "--occlude", help="sim: black out the pattern for robots "
                                               "'2,5' or a region 'XMIN:XMAX,YMIN:YMAX'; the camera takes over"),
         reposition_timeout: float = typer.Option(60.0, help="seconds the fleet may take to drive to the starts"),

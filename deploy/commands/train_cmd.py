@@ -33,7 +33,7 @@ def train(
     episodes: int = _option(TrainSettings, "episodes_per_rollout", "--episodes-per-rollout"),
     arch: str = _option(TrainSettings, "arch"),
     seed: int = _option(TrainSettings, "seed"),
-    out: Path = typer.Option(None, help="run directory (default runs/train-KIN-nN-sSEED)"),
+    out: Path = typer.Option(None, help="run directory (default runs/train-KIN-nN-sSEED, then -dr and -prior with those options)"),
     resume: bool = typer.Option(
         False, "--resume", help="continue the run in --out with its saved settings (only --iterations may change)"
     ),

@@ -58,12 +58,15 @@ def calibration_warnings(lab) -> list[str]:
 def register(app: typer.Typer) -> None:
     @app.command("up")
     def up(
-        config: Path = typer.Option(DEFAULT_CONFIG, "--config", help="lab configuration (robots, cradles, table, calibration, method)"),
+        config: Path = typer.Option(
+            DEFAULT_CONFIG, "--config", show_default=False,
+            help=f"lab configuration (robots, cradles, table, calibration, method; default {DEFAULT_CONFIG.name})",
+        ),
         run_dir: Optional[Path] = typer.Option(None, help="where this run's logs go (default runs/up-DATE-TIME)"),
         remote_agent: Optional[list[int]] = typer.Option(
             None, "--remote-agent", help="robot whose agent runs on another machine (repeatable): not started here"
         ),
-        quiet: bool = typer.Option(False, help="do not echo the children's logs (they still go to the log dir)"),
+        quiet: bool = typer.Option(False, "--quiet", help="do not echo the children's logs (they still go to the log dir)"),
         check: bool = typer.Option(False, "--check", help="only check the configuration and its calibrations, then exit"),
     ) -> None:
         """Start driver, pose server and one agent per robot, supervised; Ctrl-C stops every robot.
