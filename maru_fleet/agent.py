@@ -52,25 +52,27 @@ class AgentSettings:
 def _planner(settings: AgentSettings) -> tuple[object | None, str]:
     """(planner, method) for auto or wnum: trained weights, or an untrained planner only when allowed."""
     from maru_fleet.navigation.planner import (
-        Planner,
+        PlannerFileError,
         PlannerUnavailable,
         load_planner,
-        planner_mismatch,
+        load_planner_file,
         untrained_planner,
     )
 
     try:
-        planner = Planner.load(settings.planner) if settings.planner else load_planner(KINEMATICS, settings.fleet_size)
-        why = planner_mismatch(planner, KINEMATICS, settings.fleet_size)
-        if why is not None:
-            raise AgentError(f"cannot use planner weights {settings.planner}: it {why}")
+        if settings.planner:
+            planner = load_planner_file(settings.planner, KINEMATICS, settings.fleet_size)
+        else:
+            planner = load_planner(KINEMATICS, settings.fleet_size)
         if planner.trained:
             return planner, "wnum"
         reason = "the weights file is marked untrained"
+    except PlannerFileError as error:
+        raise AgentError(str(error)) from None
     except PlannerUnavailable as error:
         planner, reason = None, str(error)
     except (OSError, ValueError, KeyError) as error:
-        raise AgentError(f"cannot load planner weights {settings.planner}: {error}") from None
+        raise AgentError(f"cannot load the shipped planner for N={settings.fleet_size}: {error}") from None
     if settings.method == "auto":
         log.info("no trained planner (%s): running vanilla MPC", reason)
         return None, "vanilla"

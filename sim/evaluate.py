@@ -79,7 +79,7 @@ def make_navigator(
     """
     from maru_fleet.navigation import navigator as nav
     from maru_fleet.navigation import presets
-    from maru_fleet.navigation.planner import Planner, PlannerUnavailable, planner_mismatch
+    from maru_fleet.navigation.planner import PlannerFileError, PlannerUnavailable, load_planner_file
 
     if method not in METHODS:
         raise EvaluationError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
@@ -109,12 +109,9 @@ def make_navigator(
         if method != "wnum":
             raise EvaluationError(f"--planner is for --method wnum only, not {method}")
         try:
-            planner = Planner.load(planner_path)
-        except (OSError, ValueError, KeyError) as exc:
-            raise EvaluationError(f"cannot load planner {planner_path}: {exc}") from None
-        why = planner_mismatch(planner, kinematics, robots)
-        if why is not None:
-            raise EvaluationError(f"{planner_path} {why}")
+            planner = load_planner_file(planner_path, kinematics, robots)
+        except PlannerFileError as exc:
+            raise EvaluationError(str(exc)) from None
     try:
         navigator = nav.make_navigator(
             method, kinematics, robots, planner=planner, allow_untrained=allow_untrained, **overrides

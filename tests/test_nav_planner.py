@@ -10,10 +10,12 @@ import torch
 
 from maru_fleet.navigation.planner import (
     PAD_DISTANCE,
-    PlannerUnavailable,
     Planner,
+    PlannerFileError,
+    PlannerUnavailable,
     encode_observation,
     load_planner,
+    load_planner_file,
     observation_size,
     untrained_planner,
 )
@@ -215,3 +217,18 @@ def test_untrained_planner_is_labelled_and_missing_weights_explain() -> None:
     assert targets.shape == (3, 6) and np.all((alphas >= 0) & (alphas <= 1))
     with pytest.raises(PlannerUnavailable, match="maru train"):
         load_planner("diff-drive", 7, directory=Path("/nonexistent"))
+
+
+def test_a_named_planner_file_is_checked_against_the_setting(tmp_path: Path) -> None:
+    """What `maru eval --planner` and `maru agent --planner` load: the file, or a one-line reason."""
+    mlp = untrained_planner("holonomic", 5, arch="mlp").save(tmp_path / "mlp.npz")
+    assert load_planner_file(mlp, "holonomic", 5).n_neighbours == 4
+    with pytest.raises(PlannerFileError, match="N=5 only"):
+        load_planner_file(mlp, "holonomic", 4)
+    with pytest.raises(PlannerFileError, match="is a holonomic planner, not for diff-drive"):
+        load_planner_file(mlp, "diff-drive", 5)
+    (tmp_path / "junk.npz").write_bytes(b"not a planner")
+    with pytest.raises(PlannerFileError, match="cannot load planner .*junk.npz"):
+        load_planner_file(tmp_path / "junk.npz", "holonomic", 5)
+    with pytest.raises(PlannerFileError, match="cannot load planner"):
+        load_planner_file(tmp_path / "missing.npz", "holonomic", 5)

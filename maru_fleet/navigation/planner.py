@@ -50,6 +50,10 @@ class PlannerUnavailable(RuntimeError):
     """No trained Planner weights are shipped for the requested setting."""
 
 
+class PlannerFileError(RuntimeError):
+    """A Planner file the operator named cannot be read, or cannot plan for the setting."""
+
+
 def observation_size(max_neighbours: int) -> int:
     return SELF_FEATURES + NEIGHBOUR_FEATURES * max_neighbours
 
@@ -269,6 +273,18 @@ def planner_mismatch(planner: Planner, kinematics: str, n_agents: int) -> str | 
         return (f"plans for N={planner.n_neighbours + 1} only (an MLP), not N={n_agents}; "
                 "a pairwise one (maru train --arch pairwise) plans for any N")
     return None
+
+
+def load_planner_file(path: Path, kinematics: str, n_agents: int) -> Planner:
+    """The Planner in ``path``, checked to plan for this setting; PlannerFileError says why not."""
+    try:
+        planner = Planner.load(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise PlannerFileError(f"cannot load planner {path}: {exc}") from None
+    why = planner_mismatch(planner, kinematics, n_agents)
+    if why is not None:
+        raise PlannerFileError(f"planner {path} {why}")
+    return planner
 
 
 def load_planner(kinematics: str, n_agents: int, directory: Path = PLANNERS_DIR) -> Planner:
