@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 import yaml
@@ -24,6 +24,9 @@ import yaml
 from deploy.launcher import ChildSpec, Supervisor, command_argv
 from maru_fleet.config import LabConfig
 from maru_fleet.estop import estop_key_for
+
+if TYPE_CHECKING:
+    from maru_fleet.bus import BusConfig
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +105,8 @@ def with_sim_camera_files(lab: LabConfig, directory: Path) -> LabConfig:
 
 
 class Fleet:
-    """Context manager: hosts the router, supervises every child, stops robots on the way out."""
+    """Context manager: hosts the router (or, with a security file, joins the lab's secure one),
+    supervises every child, stops robots on the way out."""
 
     def __init__(
         self, lab: LabConfig, run_dir: Path, echo: TextIO | None = None, skip_agents: Sequence[int] = ()
@@ -118,7 +122,10 @@ class Fleet:
         self.lab_file = self.run_dir / "lab.yaml"
         self.lab_file.write_text(yaml.safe_dump(lab.model_dump(mode="json"), sort_keys=False))
         self.endpoint = local_endpoint(lab.router)
-        self.bus = Bus(BusConfig.router(listen=(lab.router,), prefix=lab.prefix))
+        # Without a security file this process hosts the router; with one, the lab's secure router
+        # runs on its own host (maru router), and this process joins it as every child does.
+        self.bus = Bus(BusConfig.router(listen=(lab.router,), prefix=lab.prefix) if lab.security is None
+                       else self.member_config())
         self.clock = FleetClock()
         self.clock.follow(self.bus)
         self.supervisor = Supervisor(self.run_dir / "logs", echo=echo)
@@ -126,6 +133,15 @@ class Fleet:
         self._closed = threading.Event()
         self._estop_thread = threading.Thread(target=self._repeat_estop, name="estop", daemon=True)
         self._estop_thread.start()
+
+    def member_config(self) -> BusConfig:
+        """One more session of this host on the fleet's bus (the session recorder's, say): a peer
+        of the router this process hosts, or a client of the lab's secure one."""
+        from maru_fleet.bus import BusConfig
+        from maru_fleet.bus.security import lab_client
+
+        base = BusConfig(prefix=self.lab.prefix, connect=(self.endpoint,))
+        return base if self.lab.security is None else lab_client(base, self.lab.security)
 
     def start(self) -> Fleet:
         for spec in children(self.lab, self.lab_file, self.endpoint, self.skip_agents):

@@ -136,7 +136,6 @@ def run_live_session(spec: LiveSessionSpec, console: Console, control: SessionCo
     """Start the fleet from `spec.lab`, run the plan, stop every robot; raises SessionError."""
     from rich.live import Live
 
-    from maru_fleet.bus import BusConfig
     from maru_fleet.recording.recorder import Recorder
 
     control = control or SessionControl()
@@ -160,8 +159,7 @@ def run_live_session(spec: LiveSessionSpec, console: Console, control: SessionCo
         stack.callback(fleet.close)
         recorder = None
         if spec.record is not None:
-            endpoint = BusConfig(prefix=lab.prefix, connect=(fleet.endpoint,), listen=("tcp/127.0.0.1:0",))
-            recorder = stack.enter_context(Recorder(spec.record, endpoint))
+            recorder = stack.enter_context(Recorder(spec.record, fleet.member_config()))
         stack.callback(fleet.close)  # before the recorder stops, so the final e-stop is recorded
         writer = stack.enter_context(ResultsWriter(spec.results)) if spec.results is not None else None
         stack.enter_context(OperatorInputs(control, on_abort))

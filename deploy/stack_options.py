@@ -54,8 +54,17 @@ def bus_config(prefix: str, connect: list[str] | None, listen: list[str] | None,
 
 
 def lab_bus_config(lab, prefix: str | None, connect: list[str] | None, listen: list[str] | None):
-    """The bus of a process: the command-line prefix and endpoints over the lab's, if any."""
-    return bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+    """The bus of a process: the command-line prefix and endpoints over the lab's, if any; a client
+    of the lab's secure router where the lab names this host's security file."""
+    cfg = bus_config(prefix or (lab.prefix if lab else "maru"), connect, listen, lab.router if lab else None)
+    if lab is None or lab.security is None:
+        return cfg
+    from maru_fleet.bus.security import SecurityConfigError, lab_client
+
+    try:
+        return lab_client(cfg, lab.security)
+    except SecurityConfigError as error:
+        raise fail(str(error)) from None
 
 
 def free_loopback_endpoint() -> str:

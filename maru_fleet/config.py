@@ -177,6 +177,12 @@ class LabConfig(_Strict):
     allow_untrained: bool = False
     prefix: str = "maru"
     router: str = Field(default=DEFAULT_ROUTER, description="Zenoh endpoint the launcher listens on")
+    security: Path | None = Field(
+        default=None,
+        description="this host's security YAML (deploy/security/host.example.yaml): every process joins the "
+        "lab's secure router (maru router --security) at `router` as a client with its identity, and "
+        "maru up hosts no router of its own",
+    )
     rates: Rates = Rates()
     physical_radius: float = Field(default=0.15, gt=0)
     planning_radius: float = Field(default=0.20, gt=0)
@@ -272,6 +278,7 @@ def _resolve(config: LabConfig, base: Path) -> LabConfig:
     return config.model_copy(
         update={
             "robots": robots, "cameras": cameras, "projector": rel(config.projector), "planner": rel(config.planner),
+            "security": rel(config.security),
         }
     )
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,11 +17,13 @@ from typing import Any
 
 import pytest
 import typer
+import yaml
 import zenoh
 from typer.testing import CliRunner
 
 from bus_helpers import BusProcess, endpoint, free_port, wait_until
 from deploy.commands import router_cmd
+from deploy.launcher import command_argv
 from maru_fleet.bus import Bus, BusConfig, BusError
 from maru_fleet.bus.security import (
     SecureBusConfig,
@@ -33,7 +36,11 @@ from maru_fleet.bus.security import (
 )
 from maru_fleet.estop import estop_request
 from maru_fleet.keys import Keys
-from maru_fleet.messages import EStop, Goal, WheelCommand
+from maru_fleet.messages import EStop, FleetSnapshot, Goal, WheelCommand
+from maru_fleet.recording.reader import messages_by_topic
+from maru_fleet.results import read_results
+from session_helpers import run_session
+from stack_helpers import sim_lab
 
 REPO = Path(__file__).resolve().parents[1]
 MAKE_CERTS = REPO / "deploy" / "security" / "make_certs.sh"
@@ -219,6 +226,71 @@ def _opens(config: BusConfig) -> bool:
     except BusError:
         return False
     return True
+
+
+def _secure_lab_file(tmp_path: Path, port: int, password_file: Path) -> Path:
+    """A lab file of two simulated robots that names this host's security file (identity `agents`)."""
+    tmp_path.mkdir()
+    host = tmp_path / "host.yaml"
+    host.write_text(f"identity: agents\npassword_file: {password_file}\n")
+    fleet = sim_lab(2, speed=3.0, prefix="maru").model_copy(update={"router": endpoint(port), "security": host})
+    config = tmp_path / "lab.yaml"
+    config.write_text(yaml.safe_dump(fleet.model_dump(mode="json")))
+    return config
+
+
+def _secure_up(tmp_path: Path, port: int, password_file: Path) -> subprocess.Popen:
+    config = _secure_lab_file(tmp_path, port, password_file)
+    argv = command_argv("deploy.commands.up_cmd", "up", "--config", str(config), "--run-dir", str(tmp_path / "run"),
+                        "--quiet")
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.timeout(120)
+def test_maru_up_with_a_security_file_runs_the_fleet_through_the_secure_router(tmp_path: Path) -> None:
+    """Every process `maru up` starts joins as a client with the lab file's identity: the pose
+    server's snapshots and the agents' tokens reach an operator through the secure router."""
+    lab, port = make_lab(tmp_path / "secrets", tls=False), free_port()
+    with BusProcess(router_process, lab, port) as router:
+        assert router.get() == "ready"
+        wrong = lab.host("agents", password="wrong").password_file
+        wrong.chmod(0o600)
+        refused = _secure_up(tmp_path / "refused", port, wrong)
+        out, _ = refused.communicate(timeout=60)
+        errors = [line for line in out.splitlines() if line.startswith("error: ")]
+        assert refused.returncode == 2 and len(errors) == 1 and "identity, password" in errors[0], out
+        watcher = Bus(client(lab, port, "operator"))
+        snapshots: list[FleetSnapshot] = []
+        alive: list[str] = []
+        watcher.subscribe(watcher.keys.fleet_states, FleetSnapshot, lambda m, _k: snapshots.append(m))
+        watcher.watch_liveliness(watcher.keys.alive("agent", "*"), lambda k, up: up and alive.append(k))
+        proc = _secure_up(tmp_path / "ok", port, lab.root / "agents.password")
+        try:
+            wait_until(lambda: any(len(s.robots) == 2 for s in snapshots), timeout=60, what="a snapshot of both robots")
+            wait_until(lambda: len(set(alive)) == 2, timeout=60, what="both agents' liveliness tokens")
+            proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            watcher.close()
+        assert proc.returncode == 0, out
+        assert sorted(set(alive)) == [watcher.keys.alive("agent", 1), watcher.keys.alive("agent", 2)]
+
+
+@pytest.mark.timeout(150)
+def test_maru_session_records_a_secure_fleet(tmp_path: Path) -> None:
+    """`maru session` on a secure lab: the fleet, the runner and the recorder all join as clients."""
+    lab, port = make_lab(tmp_path / "secrets", tls=False), free_port()
+    config = _secure_lab_file(tmp_path / "lab", port, lab.root / "agents.password")
+    results, record = tmp_path / "results.jsonl", tmp_path / "session.mcap"
+    with BusProcess(router_process, lab, port) as router:
+        assert router.get() == "ready"
+        done = run_session("--config", config, "--instances", "alternating:2", "--method", "vanilla", "--teleport",
+                           "--results", results, "--record", record, "--run-dir", tmp_path / "run", timeout=120)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
+    assert [r.outcome for r in read_results(results)] == ["success", "success"]
+    assert {Keys().fleet_states, Keys().goal(1), Keys().goal(2)} <= set(messages_by_topic(record))
 
 
 def test_estop_release_counts_only_on_the_release_key() -> None:

@@ -40,7 +40,7 @@ def session_lab(base, driver: str | None, robots: int | None, method: str | None
         if data["driver"] != "sim":
             raise fail("--occlude blacks out the simulated pattern: use it with --driver sim")
         data["sim"] = {**data["sim"], "occlude": occlude}
-    if fresh_port and data["driver"] == "sim":
+    if fresh_port and data["driver"] == "sim" and data["security"] is None:  # a secure lab keeps its router
         data["router"] = free_loopback_endpoint()
     try:
         return parse_lab_config(data, "session options")

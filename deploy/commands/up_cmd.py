@@ -78,6 +78,7 @@ def register(app: typer.Typer) -> None:
         """
         from deploy.fleet_stack import Fleet
         from maru_fleet.bus import BusError
+        from maru_fleet.bus.security import SecurityConfigError
 
         lab = load_config_or_exit(config)
         missing = _missing_files(lab)
@@ -100,7 +101,7 @@ def register(app: typer.Typer) -> None:
         stop = stop_on_signals()
         try:
             fleet = Fleet(lab, run_dir, echo=None if quiet else sys.stdout, skip_agents=remote)
-        except BusError as error:
+        except (BusError, SecurityConfigError) as error:
             raise fail(str(error)) from None
         with fleet:
             typer.echo(

@@ -101,6 +101,12 @@ class BusConfig(BaseModel):
     def _check_endpoints(cls, value: tuple[str, ...] | None) -> tuple[str, ...] | None:
         return None if value is None else tuple(check_endpoint(e) for e in value)
 
+    def open_failure_hint(self) -> str:
+        """What to check when a session with this configuration fails to open."""
+        if self.mode == "client":
+            return "check that the router is up at the connect endpoint, or run as a peer"
+        return "check that no other process (a router already running?) holds the listen port"
+
     @classmethod
     def router(
         cls, listen: tuple[str, ...] | list[str] = (DEFAULT_ROUTER_ENDPOINT,), **kwargs: object

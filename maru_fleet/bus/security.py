@@ -340,6 +340,12 @@ class SecureBusConfig(BusConfig):
                     raise ValueError(f"{field}: {plain} are not tls/ endpoints, but security.tls is set")
         return self
 
+    def open_failure_hint(self) -> str:
+        if self.mode == "client":
+            return ("check that the lab's secure router is up at the connect endpoint and knows this host's "
+                    "identity, password and certificate")
+        return super().open_failure_hint()
+
     def to_zenoh(self) -> zenoh.Config:
         config = super().to_zenoh()
         apply_security(config, self.mode, self.security, self.keys)
@@ -355,6 +361,11 @@ def secured(bus: BusConfig, security: SecurityConfig) -> SecureBusConfig:
         return SecureBusConfig.model_validate({**bus.model_dump(), "security": security})
     except ValidationError as error:
         raise SecurityConfigError(describe(error)) from None
+
+
+def lab_client(bus: BusConfig, security_file: str | Path) -> SecureBusConfig:
+    """`bus` as a client of the lab's secure router, with the identity in this host's security YAML."""
+    return secured(bus.model_copy(update={"mode": "client"}), load_security_config(security_file))
 
 
 def router_config_file(bus: SecureBusConfig) -> dict[str, Any]:

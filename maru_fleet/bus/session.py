@@ -193,14 +193,9 @@ class Bus:
         except zenoh.ZError as error:
             listen, connect = self.config.effective_listen(), self.config.effective_connect()
             reason = _SOURCE_LOCATION.sub("", " ".join(str(error).split())).rstrip(". ")
-            hint = (
-                "check that the router is up at the connect endpoint, or run as a peer"
-                if self.config.mode == "client"
-                else "check that no other process (a router already running?) holds the listen port"
-            )
             raise BusError(
                 f"cannot open the Zenoh bus as {self.config.mode} (listen {list(listen)}, connect "
-                f"{list(connect)}): {reason}; {hint}, or pass other --listen/--connect endpoints"
+                f"{list(connect)}): {reason}; {self.config.open_failure_hint()}, or pass other --listen/--connect endpoints"
             ) from None
         _open_buses.add(self)
 
