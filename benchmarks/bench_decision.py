@@ -35,7 +35,7 @@ SETTINGS = (("holonomic", 9, 2.0, 0.15, None), ("diff-drive", 7, 1.5, 0.20, REAL
 METHODS = ("vanilla", "tmpc", "wnum")
 
 
-def scenes(kinematics: str, n: int, circle: float, radius: float, count: int, seed: int = 0):
+def scenes(n: int, circle: float, radius: float, count: int, seed: int = 0):
     """Random mid-episode states of one agent among n - 1 neighbours (B = 1)."""
     rng = np.random.default_rng(seed)
     out = []
@@ -51,7 +51,7 @@ def scenes(kinematics: str, n: int, circle: float, radius: float, count: int, se
 
 
 def loop_decision(model: RobotModel, method: str, nav: Navigator, ego: EgoBatch,
-                  nb: NeighbourBatch, targets: np.ndarray | None, alphas: np.ndarray | None) -> int:
+                  nb: NeighbourBatch, targets: np.ndarray | None, alphas: np.ndarray | None) -> tuple[int, np.ndarray]:
     """The same costs, one candidate at a time, with a Python loop over the horizon for winding."""
     cfg = nav.config
     h, dt = cfg.horizon, cfg.dt
@@ -146,7 +146,7 @@ def main() -> None:
           f"{'loop med ms':>13}{'ratio':>8}{'same choice':>13}")
     for kinematics, n, circle, radius, table in SETTINGS:
         model = robot_model(kinematics)
-        states = scenes(kinematics, n, circle, radius, 64)
+        states = scenes(n, circle, radius, 64)
         for method in METHODS:
             nav = make_navigator(method, kinematics, n, allow_untrained=True, table=table)
             nav.reset(1, np.random.default_rng(0))

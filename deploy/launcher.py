@@ -127,7 +127,6 @@ class Supervisor:
     log_dir: Path
     echo: TextIO | None = None
     policy: BackoffPolicy = field(default_factory=BackoffPolicy)
-    on_event: Callable[[SupervisorEvent], None] | None = None
     events: list[SupervisorEvent] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -158,8 +157,6 @@ class Supervisor:
         self.events.append(event)
         log.warning("%s: %s", name, text)
         self._emit("supervisor", f"{name}: {text}")
-        if self.on_event is not None:
-            self.on_event(event)
 
     def _spawn(self, child: _Child) -> None:
         spec = child.spec

@@ -14,7 +14,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 ROBOT_ID_MIN = 1
 ROBOT_ID_MAX = 16
 
-RobotId = int  # validated by the models below: 1..16, as the cradle protocol allows
 
 
 class Message(BaseModel):

@@ -11,9 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-KINDS = ("random", "crossing", "alternating", "file")
-
-
 class InstanceError(ValueError):
     """An instance source that cannot be used; the message says what to fix."""
 

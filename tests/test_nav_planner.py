@@ -99,8 +99,8 @@ def test_tanh_normal_is_stable_near_the_bounds_and_consistent() -> None:
     assert torch.isfinite(lp).all()
     lp.sum().backward()
     assert torch.isfinite(loc.grad).all()
-    a, lp_exact = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).sample_with_log_prob()
-    lp_again = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).log_prob(a)
+    x, lp_exact = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).sample_pre_tanh()
+    lp_again = TanhNormal(torch.zeros(4, 3), torch.ones(4, 3)).log_prob(torch.tanh(x))
     assert torch.allclose(lp_exact, lp_again, atol=1e-3, rtol=1e-4)
     ent = TanhNormal(torch.zeros(1, 2), torch.ones(1, 2)).entropy(n_samples=4000)
     assert ent.shape == (1,) and -2.0 < ent.item() < 2.0 * 1.42

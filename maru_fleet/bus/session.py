@@ -15,7 +15,6 @@ import collections
 import logging
 import re
 import threading
-import time
 import weakref
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
@@ -155,23 +154,15 @@ class Latest(Generic[M]):
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._model: M | None = None
-        self._received_at: float | None = None
         self.subscription: Subscription | None = None
 
     def get(self) -> M | None:
         with self._lock:
             return self._model
 
-    @property
-    def received_at(self) -> float | None:
-        """time.monotonic() of the newest valid message, for staleness checks; None before one."""
-        with self._lock:
-            return self._received_at
-
     def _store(self, model: M) -> None:
         with self._lock:
             self._model = model
-            self._received_at = time.monotonic()
 
     def undeclare(self) -> None:
         if self.subscription is not None:

@@ -21,16 +21,12 @@ import numpy as np
 from maru_fleet.navigation import interaction_kernel as kernel
 from maru_fleet.navigation.interaction_kernel import SIGMA_AHEAD, SIGMA_BEHIND, SIGMA_SIDE  # noqa: F401
 from maru_fleet.navigation.scratch import SMALL_BATCH, cached
+from maru_fleet.navigation.state import as_complex
 
 GOAL_SCALE = 4.0  # the published code's factor on the summed goal distance
 WALL_DIVISOR = 4.0  # see boundary_density
 _MAX_WALL_EXPONENT = 50.0  # keeps the wall term finite far outside the table
 CHUNK_ELEMENTS = 1 << 16  # (egos x C x (H + 1) x M) per chunk: ~0.5 MB of complex64, cache-sized
-
-
-def as_complex(points: np.ndarray) -> np.ndarray:
-    """(..., 2) float points as (...) complex x + iy, a zero-copy view when contiguous."""
-    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
 
 
 def shift_to_best(cost: np.ndarray, weight: float = 1.0) -> np.ndarray:

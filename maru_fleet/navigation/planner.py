@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from maru_fleet.navigation.robots import robot_model
-from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, as_complex, as_points
 from maru_fleet.navigation.winding import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -67,17 +67,9 @@ def planner_filename(kinematics: str, n_agents: int) -> str:
     return f"{kinematics}-n{n_agents}.npz"
 
 
-def _as_complex(points: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
-
-
-def _as_points(z: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
-
-
 def neighbour_order(ego: EgoBatch, nb: NeighbourBatch) -> np.ndarray:
     """(B, M) neighbour slot indices nearest first; padding last (stable on ties)."""
-    dist = np.abs(_as_complex(nb.pos) - _as_complex(ego.pos)[:, None])
+    dist = np.abs(as_complex(nb.pos) - as_complex(ego.pos)[:, None])
     return np.where(nb.valid, dist, np.inf).argsort(axis=-1, kind="stable")
 
 
@@ -89,16 +81,16 @@ def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, n
     (0 when it stands still). Points are complex numbers turned into the frame by conj(f).
     """
     b, m = nb.valid.shape
-    pos = _as_complex(ego.pos)
-    to_goal = _as_complex(ego.goal) - pos
+    pos = as_complex(ego.pos)
+    to_goal = as_complex(ego.goal) - pos
     goal_dist = np.abs(to_goal)
     frame = np.where(goal_dist > 0.0, np.conj(to_goal) / np.where(goal_dist > 0.0, goal_dist, 1.0), 1.0)
-    rel_world = _as_complex(nb.pos) - pos[:, None]
+    rel_world = as_complex(nb.pos) - pos[:, None]
     dist = np.abs(rel_world)
     order = np.where(nb.valid, dist, np.inf).argsort(axis=-1, kind="stable")
 
     obs = np.empty((b, SELF_FEATURES + NEIGHBOUR_FEATURES * m), dtype=np.float32)
-    obs[:, :2] = _as_points(_as_complex(ego.vel) * frame)
+    obs[:, :2] = as_points(as_complex(ego.vel) * frame)
     obs[:, 2] = wrap_angle(ego.heading + np.arctan2(frame.imag, frame.real))
     obs[:, 3] = ego.radius
     obs[:, 4] = goal_dist
@@ -106,10 +98,10 @@ def encode_observation(ego: EgoBatch, nb: NeighbourBatch) -> tuple[np.ndarray, n
     feat = obs[:, SELF_FEATURES:].reshape(b, m, NEIGHBOUR_FEATURES)
     rows = np.arange(b)[:, None]
     rel = (rel_world * frame[:, None])[rows, order]
-    v_nb = (_as_complex(nb.vel) * frame[:, None])[rows, order]
+    v_nb = (as_complex(nb.vel) * frame[:, None])[rows, order]
     radius = nb.radius[rows, order]
-    feat[..., 0:2] = _as_points(rel)
-    feat[..., 2:4] = _as_points(v_nb)
+    feat[..., 0:2] = as_points(rel)
+    feat[..., 2:4] = as_points(v_nb)
     feat[..., 4] = radius
     feat[..., 5] = dist[rows, order] - radius - ego.radius[:, None]
     feat[..., 6] = np.where(np.abs(v_nb) > 0.0, np.arctan2(v_nb.imag, v_nb.real), 0.0)

@@ -52,19 +52,12 @@ class TanhNormal:
     def _log_prob_pre_tanh(self, x: torch.Tensor) -> torch.Tensor:
         return (self.base.log_prob(x) - self._log_jacobian(x)).sum(-1)
 
-    def rsample(self) -> torch.Tensor:
-        """Reparameterised sample (gradients flow to loc and scale)."""
-        return torch.tanh(self.base.rsample())
-
-    def sample(self) -> torch.Tensor:
-        with torch.no_grad():
-            return self.rsample()
-
-    def sample_with_log_prob(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample and its log-prob computed from the pre-tanh value (exact, no atanh)."""
+    def sample_pre_tanh(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """A pre-tanh sample x (the action is tanh(x)) and its exact log-prob: PPO stores x, so
+        no atanh of a saturated action is ever needed."""
         with torch.no_grad():
             x = self.base.sample()
-            return torch.tanh(x), self._log_prob_pre_tanh(x)
+            return x, self._log_prob_pre_tanh(x)
 
     def log_prob(self, action: torch.Tensor) -> torch.Tensor:
         """log p(action) summed over the last dim; actions at +-1 are clamped inside by eps."""

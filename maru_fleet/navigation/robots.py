@@ -28,7 +28,7 @@ from typing import Protocol
 import numpy as np
 
 from maru_fleet.navigation.scratch import SMALL_BATCH, cached
-from maru_fleet.navigation.state import EgoBatch
+from maru_fleet.navigation.state import EgoBatch, as_complex, as_points
 from maru_fleet.navigation.winding import wrap_angle
 
 HOLONOMIC_V_MAX = 0.8
@@ -78,16 +78,6 @@ class RobotModel(Protocol):
     def step(
         self, pos: np.ndarray, vel: np.ndarray, heading: np.ndarray, u: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
-
-
-def _as_complex(points: np.ndarray) -> np.ndarray:
-    """(..., 2) float points as (...) complex x + iy (zero-copy when contiguous)."""
-    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
-
-
-def _as_points(z: np.ndarray) -> np.ndarray:
-    """(...) complex as (..., 2) float (x, y), a zero-copy view when contiguous."""
-    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -148,13 +138,13 @@ class HolonomicRollout:
         A view of a step-major array (contiguous for one ego): candidates stay innermost.
         """
         last = self.reach * self._world(ego) + self.still  # D_0 = aim - p_0
-        aim = _as_complex(ego.pos)[:, None] + last
+        aim = as_complex(ego.pos)[:, None] + last
         b, c = last.shape
         # step-major, so that every step reads and writes whole contiguous (B, C) planes
         to_aim = np.empty((self.horizon, b, c), dtype=np.complex128)
         work = cached(_HolonomicWork, b, c) if b <= SMALL_BATCH else _HolonomicWork(b, c)
         step, scale, scale_real, magnitude, push = work.buffers
-        np.multiply(self.dt, _as_complex(ego.vel)[:, None], out=step)
+        np.multiply(self.dt, as_complex(ego.vel)[:, None], out=step)
         gain = self.gain
         absolute, divide, multiply, add, subtract = _STEP_UFUNCS
         for out in to_aim:  # D_k of every ego, step by step
@@ -167,7 +157,7 @@ class HolonomicRollout:
 
     def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
         """World-frame commands (B, 2) of the chosen candidates."""
-        return _as_points(self.commands[best] * np.exp(1j * ego.heading))
+        return as_points(self.commands[best] * np.exp(1j * ego.heading))
 
 
 @dataclass(frozen=True)
@@ -180,7 +170,7 @@ class DiffDriveRollout:
     def positions(self, ego: EgoBatch) -> np.ndarray:
         """Predicted positions (B, H, C) as complex."""
         out = np.exp(1j * ego.heading)[:, None, None] * self.path
-        out += _as_complex(ego.pos)[:, None, None]
+        out += as_complex(ego.pos)[:, None, None]
         return out
 
     def chosen(self, ego: EgoBatch, best: np.ndarray) -> np.ndarray:
@@ -199,7 +189,7 @@ class _OneOffRollouts:
 
     def rollout(self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float) -> np.ndarray:
         """Predicted positions (B, C, H, 2) after steps 1..H."""
-        return _as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
+        return as_points(self.rollout_complex(ego, candidates, horizon, dt).transpose(0, 2, 1))
 
     def rollout_complex(
         self, ego: EgoBatch, candidates: np.ndarray, horizon: int, dt: float
@@ -229,11 +219,11 @@ class HolonomicModel(_OneOffRollouts):
 
     def controls(self, ego: EgoBatch, candidates: np.ndarray) -> np.ndarray:
         """World-frame commands (B, C, 2): candidates rotated by each ego's heading."""
-        return _as_points(_as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None])
+        return as_points(as_complex(candidates)[None, :] * np.exp(1j * ego.heading)[:, None])
 
     def prepare(self, candidates: np.ndarray, horizon: int, dt: float) -> HolonomicRollout:
         """The rollout of ``candidates`` (C, 2) over ``horizon`` steps of ``dt``."""
-        commands = _frozen(_as_complex(candidates).copy())
+        commands = _frozen(as_complex(candidates).copy())
         speed = np.abs(commands)
         return HolonomicRollout(
             commands=commands,

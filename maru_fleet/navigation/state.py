@@ -11,6 +11,16 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def as_complex(points: np.ndarray) -> np.ndarray:
+    """(..., 2) float points as (...) complex x + iy, a zero-copy view when contiguous."""
+    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
+
+
+def as_points(z: np.ndarray) -> np.ndarray:
+    """(...) complex as (..., 2) float (x, y), a zero-copy view when contiguous."""
+    return np.ascontiguousarray(z).view(np.float64).reshape(z.shape + (2,))
+
+
 @dataclass(frozen=True)
 class EgoBatch:
     """What each ego knows of itself (its goal and heading are hidden from the others)."""

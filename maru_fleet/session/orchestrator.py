@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Literal
 
-import numpy as np
 
 from maru_fleet.messages import FleetSnapshot
 from maru_fleet.results import EpisodeResult, ResultsWriter
@@ -48,7 +47,6 @@ class SessionStatus:
     judge: EpisodeJudge | None = None
     snapshot: FleetSnapshot | None = None
     note: str = ""
-    reposition_error: np.ndarray | None = None
 
     @property
     def done(self) -> int:
@@ -173,14 +171,14 @@ class Session:
         report = self.repositioner.drive(
             planned.starts, planned.index, facing, self.wait,
             interrupted=lambda: self.control.interrupted,
-            on_progress=lambda snap, error: self._show(snapshot=snap, reposition_error=error),
+            on_progress=lambda snap, _error: self._show(snapshot=snap),
         )
         log.info("episode %d: starts reached in %.1f s (%d sidesteps, %d contacts)", planned.index,
                  report.elapsed, report.sidesteps, report.contacts)
         return report
 
     def _episode(self, planned: PlannedEpisode) -> EpisodeJudge:
-        self._show(phase="episode", episode=planned, judge=None, reposition_error=None)
+        self._show(phase="episode", episode=planned, judge=None)
         started_at = datetime.now(timezone.utc)
         judge = self.runner.run_episode(
             planned.goals, self.rules, episode_id=planned.index,

@@ -56,7 +56,6 @@ class RepositionReport:
     elapsed: float
     sidesteps: int
     contacts: int
-    teleported: bool
     worst_error: float
     interrupted: bool = False
 
@@ -101,7 +100,7 @@ class Repositioner:
         self.teleport(targets, facing)
         wait(self.settings.settle)
         pos, _ = fleet_positions(self.runner.next_snapshot(None), self.runner.robot_ids)
-        return RepositionReport(True, 0.0, 0, 0, True, _worst(pos, targets))
+        return RepositionReport(True, 0.0, 0, 0, _worst(pos, targets))
 
     def drive(
         self,
@@ -131,7 +130,7 @@ class Repositioner:
             snapshot = self.runner.next_snapshot(snapshot)
             t = snapshot.t
             if interrupted is not None and interrupted():
-                return RepositionReport(False, t - t0, sidesteps, contacts, False, _worst(pos, targets), interrupted=True)
+                return RepositionReport(False, t - t0, sidesteps, contacts, _worst(pos, targets), interrupted=True)
             pos, ok = fleet_positions(snapshot, self.runner.robot_ids)
             error = np.linalg.norm(pos - targets, axis=1)
             gaps = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
@@ -145,7 +144,7 @@ class Repositioner:
             if placed.all():
                 placed_since = t if placed_since is None else placed_since
                 if t - placed_since >= s.settle:
-                    return RepositionReport(True, t - t0, sidesteps, contacts, False, float(error.max()))
+                    return RepositionReport(True, t - t0, sidesteps, contacts, float(error.max()))
             else:
                 placed_since = None
             better = error < best - s.progress
@@ -174,7 +173,7 @@ class Repositioner:
                     report = self.place(targets, index, facing, wait)
                     report.elapsed, report.sidesteps, report.contacts = t - t0, sidesteps, contacts
                     return report
-                return RepositionReport(False, t - t0, sidesteps, contacts, False, float(np.nanmax(error)))
+                return RepositionReport(False, t - t0, sidesteps, contacts, float(np.nanmax(error)))
 
 
 def _worst(pos: np.ndarray, targets: np.ndarray) -> float:

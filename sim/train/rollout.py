@@ -33,9 +33,7 @@ class SamplingActor:
 
     def plan(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
-            dist = self.net.distribution(torch.as_tensor(obs, dtype=torch.float32))
-            raw = dist.base.sample()
-            log_prob = dist._log_prob_pre_tanh(raw)
+            raw, log_prob = self.net.distribution(torch.as_tensor(obs, dtype=torch.float32)).sample_pre_tanh()
         self.last = (np.asarray(obs, dtype=np.float32), raw.numpy(), log_prob.numpy())
         return actions_to_plan(np.tanh(raw.numpy().astype(np.float64)))
 
