@@ -70,7 +70,8 @@ class CameraConfig(_Strict):
         return self
 
 
-def _parse_ids(text: str) -> list[int]:
+def parse_ids(text: str) -> list[int]:
+    """'1,2,5-7' -> [1, 2, 5, 6, 7], as --robots and --occlude take robot ids; ValueError otherwise."""
     ids: list[int] = []
     for part in (p.strip() for p in text.split(",")):
         if "-" in part[1:]:
@@ -101,7 +102,7 @@ class Occlusion(_Strict):
                 xs, ys = text.split(",")
                 (x0, x1), (y0, y1) = (tuple(float(v) for v in part.split(":")) for part in (xs, ys))
                 return {"region": (x0, x1, y0, y1)}
-            return {"robots": _parse_ids(text)}
+            return {"robots": parse_ids(text)}
         except ValueError:
             raise ValueError(
                 f"occlusion {value!r}: give robot ids (2,5 or 1-2) or a region XMIN:XMAX,YMIN:YMAX (e.g. -4:-1,-2.6:2.6)"

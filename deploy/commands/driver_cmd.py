@@ -8,24 +8,17 @@ from typing import Optional
 import typer
 
 from deploy.stack_options import ConnectOption, ListenOption, PrefixOption, fail, fleet_bus, load_config_or_exit
+from maru_fleet.config import parse_ids
 
 
 def _parse_ids(text: str | None) -> tuple[int, ...]:
     """'1,2,5-7' -> (1, 2, 5, 6, 7)."""
     if not text:
         return ()
-    ids: list[int] = []
     try:
-        for part in text.split(","):
-            part = part.strip()
-            if "-" in part:
-                lo, hi = (int(x) for x in part.split("-", 1))
-                ids.extend(range(lo, hi + 1))
-            elif part:
-                ids.append(int(part))
+        return tuple(parse_ids(text))
     except ValueError:
         raise fail(f"--robots {text!r}: expected ids like 1,2,3 or 1-7") from None
-    return tuple(ids)
 
 
 def _limits(max_byte: int | None, watchdog_ms: float | None):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.projector import DEFAULT_PX_PER_UNIT
 from calibration.wheels import DEFAULT_WHEELS
 from maru_fleet.agent_core import STALE_AFTER_S
 from sim.batch import WorldState, _keep_rows
@@ -27,7 +28,6 @@ from sim.imperfections import (
 )
 from sim.physics import actual_motion
 
-PX_PER_UNIT = 100.0  # architecture: 1 unit = 100 projector px
 VELOCITY_SMOOTHING = 0.5  # weight of the newest finite difference in the velocity estimate
 
 
@@ -64,11 +64,11 @@ class ImperfectObserver:
             self.last_heading = np.zeros(self.remaining.shape)
             self.last_pos[episodes], self.last_heading[episodes] = world.pos, world.heading
         assert self.last_heading is not None
-        noisy = world.pos * PX_PER_UNIT + self.rng.normal(0.0, 1.0, world.pos.shape) * (
+        noisy = world.pos * DEFAULT_PX_PER_UNIT + self.rng.normal(0.0, 1.0, world.pos.shape) * (
             cfg.position_noise_px * self.noise_scale[episodes]
         )
         px, deg = observe_pose(cfg.model_copy(update={"position_noise_px": 0.0}), self.rng, noisy, np.degrees(world.heading))
-        pos, heading = px / PX_PER_UNIT, np.radians(deg)
+        pos, heading = px / DEFAULT_PX_PER_UNIT, np.radians(deg)
         self.remaining[episodes] = advance_dropouts(cfg, self.rng, self.remaining[episodes], self.dt)
         stale = self.remaining[episodes] > 0
         pos = np.where(stale[..., None], self.last_pos[episodes], pos)
