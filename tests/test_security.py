@@ -11,6 +11,7 @@ import json
 import shutil
 import signal
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,17 +266,26 @@ def test_maru_up_with_a_security_file_runs_the_fleet_through_the_secure_router(t
         watcher.subscribe(watcher.keys.fleet_states, FleetSnapshot, lambda m, _k: snapshots.append(m))
         watcher.watch_liveliness(watcher.keys.alive("agent", "*"), lambda k, up: up and alive.append(k))
         proc = _secure_up(tmp_path / "ok", port, lab.root / "agents.password")
+        record = tmp_path / "ok" / "fleet.mcap"
+        recorder = subprocess.Popen(
+            command_argv("deploy.commands.record_cmd", "record", "--config", str(tmp_path / "ok" / "lab.yaml"),
+                         "--out", str(record)), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
             wait_until(lambda: any(len(s.robots) == 2 for s in snapshots), timeout=60, what="a snapshot of both robots")
             wait_until(lambda: len(set(alive)) == 2, timeout=60, what="both agents' liveliness tokens")
-            proc.send_signal(signal.SIGINT)
+            time.sleep(1.0)  # the recorder's own snapshots, too
+            for process in (recorder, proc):
+                process.send_signal(signal.SIGINT)
+            recorded, _ = recorder.communicate(timeout=30)
             out, _ = proc.communicate(timeout=30)
         finally:
-            if proc.poll() is None:
-                proc.kill()
+            for process in (recorder, proc):
+                if process.poll() is None:
+                    process.kill()
             watcher.close()
         assert proc.returncode == 0, out
         assert sorted(set(alive)) == [watcher.keys.alive("agent", 1), watcher.keys.alive("agent", 2)]
+        assert recorder.returncode == 0 and watcher.keys.fleet_states in messages_by_topic(record), recorded
 
 
 @pytest.mark.timeout(150)

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
+
+from deploy.stack_options import ConfigOption, ConnectOption, ListenOption, PrefixOption, lab_bus_config, load_config_or_exit
 
 
 def register(app: typer.Typer) -> None:
@@ -13,19 +14,14 @@ def register(app: typer.Typer) -> None:
     def record(
         out: Path = typer.Option(..., "--out", help="MCAP file to write."),
         force: bool = typer.Option(False, "--force", help="Replace --out if it already exists."),
-        prefix: str = typer.Option("maru", "--prefix", help="Key prefix of the fleet to record."),
-        connect: Optional[list[str]] = typer.Option(
-            None, "--connect", help="Zenoh endpoint to connect to (repeatable); default the local router."
-        ),
-        listen: Optional[list[str]] = typer.Option(None, "--listen", help="Zenoh endpoint to listen on (repeatable)."),
+        config: ConfigOption = None,
+        prefix: PrefixOption = None,
+        connect: ConnectOption = None,
+        listen: ListenOption = None,
         foxglove: bool = typer.Option(False, "--foxglove", help="Also serve a live Foxglove view on 127.0.0.1."),
         foxglove_port: int = typer.Option(8765, "--foxglove-port", help="Port of the live Foxglove view."),
     ) -> None:
         """Record the fleet's bus until Ctrl-C; a killed recorder still leaves a readable file."""
-        from pydantic import ValidationError
-
-        from maru_fleet.bus.config import BusConfig
-
         if out.suffix != ".mcap":
             typer.echo(f"error: --out {out} should end in .mcap so viewers recognise it", err=True)
             raise typer.Exit(code=2)
@@ -35,12 +31,7 @@ def register(app: typer.Typer) -> None:
         if not out.parent.exists():
             typer.echo(f"error: folder {out.parent} does not exist; create it or choose another --out", err=True)
             raise typer.Exit(code=2)
-        try:
-            bus = BusConfig(prefix=prefix).with_endpoints(connect=connect, listen=listen)
-        except (ValidationError, ValueError) as error:
-            reason = error.errors()[0]["msg"] if isinstance(error, ValidationError) else str(error)
-            typer.echo(f"error: {reason}", err=True)
-            raise typer.Exit(code=2) from None
+        bus = lab_bus_config(load_config_or_exit(config), prefix, connect, listen)
 
         from maru_fleet.recording.recorder import run_recorder
 
