@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel
 
+from maru_fleet.session.judge import extra_times
 from sim.judge import COLLISION, OUTCOME_NAMES, SUCCESS, TIMEOUT, JudgeSettings, JudgeState
 
 
@@ -38,10 +39,9 @@ def agent_extra_times(
     settings: JudgeSettings, starts: np.ndarray, goals: np.ndarray, state: JudgeState
 ) -> np.ndarray:
     """(E, N) extra time per agent; an agent that collided or never arrived gets the time limit."""
-    straight = np.linalg.norm(goals - starts, axis=-1) / settings.v_max
     arrived = state.reached & ~state.collided & (state.goal_step >= 0)
-    t_goal = np.where(arrived, state.goal_step * settings.dt, settings.time_limit)
-    return t_goal - straight
+    arrival = np.where(arrived, state.goal_step * settings.dt, np.nan)
+    return extra_times(arrival, starts, goals, settings.v_max, settings.time_limit)
 
 
 def episode_results(

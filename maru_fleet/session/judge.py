@@ -23,6 +23,15 @@ from maru_fleet.messages import FleetSnapshot
 Verdict = Literal["running", "success", "collision", "timeout", "tipped", "lost", "aborted"]
 
 
+def extra_times(arrival: np.ndarray, starts: np.ndarray, goals: np.ndarray, v_max: float,
+                time_limit: float) -> np.ndarray:
+    """Per agent: arrival time minus the straight-line time at full speed, the published metric;
+    an agent that never arrived (NaN: collided, lost, out of time) counts the time limit. The one
+    definition for live sessions and batch evaluation alike."""
+    straight = np.linalg.norm(goals - starts, axis=-1) / v_max
+    return np.where(np.isnan(arrival), time_limit, arrival) - straight
+
+
 def fleet_positions(snapshot: FleetSnapshot, robot_ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """(N, 2) positions of `robot_ids` (NaN if absent) and a mask of those present, not lost or tipped."""
     by_id = {r.robot_id: r for r in snapshot.robots}
@@ -141,7 +150,6 @@ class EpisodeJudge:
     def extra_times(self) -> np.ndarray:
         """Per robot: time to goal minus straight-line time; failures count the time limit."""
         starts = self.goals if self.starts is None else np.nan_to_num(self.starts, nan=0.0)
-        straight = np.linalg.norm(self.goals - starts, axis=1) / self.rules.v_max
         in_collision = np.isin(self.robot_ids, [rid for pair in self.collided for rid in pair])
-        arrived = np.where(in_collision, np.nan, self.reached_at)
-        return np.where(np.isnan(arrived), self.rules.time_limit, arrived) - straight
+        arrival = np.where(in_collision, np.nan, self.reached_at)
+        return extra_times(arrival, starts, self.goals, self.rules.v_max, self.rules.time_limit)
