@@ -13,7 +13,6 @@ prints a Markdown table of ours beside the published numbers read from
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -23,24 +22,11 @@ sys.path.insert(0, str(ROOT))
 
 from maru_fleet.navigation.presets import PUBLISHED  # noqa: E402
 from sim.evaluate import evaluate  # noqa: E402
-from sim.instances import load, shared_benchmarks  # noqa: E402
+from sim.instances import load, published_table, shared_benchmarks  # noqa: E402
 
 COLUMNS = {"vanilla": "Vanilla MPC", "tmpc": "T-MPC"}
 # reference-notes: the published code's diff-drive simulation, first 20 continuous episodes
 MARU_PUBLISHED_FIRST20 = {"vanilla": "80 / -", "tmpc": "90 / -"}
-
-
-def published_table(readme: Path) -> dict[tuple[int, str], dict[str, str]]:
-    """{(N, 'random'|'crossing'): {column: 'success / extra'}} from the benchmarks README."""
-    rows: dict[tuple[int, str], dict[str, str]] = {}
-    header: list[str] = []
-    for line in readme.read_text().splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if cells[:2] == ["N", "instances"]:
-            header = cells
-        elif header and len(cells) == len(header) and re.fullmatch(r"\d+", cells[0]):
-            rows[(int(cells[0]), cells[1].lower())] = dict(zip(header[2:], cells[2:]))
-    return rows
 
 
 def cell(summary) -> str:
@@ -73,7 +59,7 @@ def main() -> None:
             report = evaluate(method, "holonomic", inst, weights_name=PUBLISHED, published_controller=True)
             wall = time.perf_counter() - t0
             s = report.summary
-            pub = published.get((n, kind), {}).get(COLUMNS[method], "?")
+            pub = "{:.0f} / {:.2f}".format(*published[(n, kind)][method]) if (n, kind) in published else "?"
             succ = "-" if s.mean_extra_time_success is None else f"{s.mean_extra_time_success:.2f}"
             lines.append(
                 f"| {n} | {kind.capitalize()} | {COLUMNS[method]} | {cell(s)} | {succ} | "

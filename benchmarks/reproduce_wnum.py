@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import re
 import sys
 import time
 from pathlib import Path
@@ -35,7 +34,7 @@ from maru_fleet.navigation.planner import Planner, load_planner, planner_filenam
 from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E402
 from maru_fleet.report.stats import ahead, mcnemar_exact, wilcoxon_signed_rank  # noqa: E402
 from sim.batch import BatchSimulator  # noqa: E402
-from sim.instances import load, shared_benchmarks  # noqa: E402
+from sim.instances import load, published_table, shared_benchmarks  # noqa: E402
 from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
 from sim.metrics import agent_extra_times, summarize  # noqa: E402
 from sim.train.randomisation import imperfect_run  # noqa: E402
@@ -43,20 +42,6 @@ from sim.train.randomisation import imperfect_run  # noqa: E402
 SETS = [(f"holonomic-n{n}-{kind}", "holonomic", n, False) for n in (3, 5, 7, 9) for kind in ("random", "crossing")]
 SETS += [("maru-n7-continuous", "diff-drive", 7, False), ("maru-n7-continuous+imperfect", "diff-drive", 7, True)]
 METHODS = ("wnum", "vanilla", "tmpc")
-
-
-def published_table(readme: Path) -> dict[tuple[int, str], dict[str, tuple[float, float]]]:
-    """{(N, kind): {method: (success %, extra s)}} parsed from the shared README's table."""
-    cols = ("orca", "cadrl", "vanilla", "tmpc", "wnum")
-    table: dict[tuple[int, str], dict[str, tuple[float, float]]] = {}
-    for line in readme.read_text().splitlines():
-        m = re.match(r"\|\s*(\d+)\s*\|\s*(Random|Crossing)\s*\|(.*)\|\s*$", line)
-        if m:
-            cells = [c.strip() for c in m.group(3).split("|")]
-            table[(int(m.group(1)), m.group(2).lower())] = {
-                k: tuple(float(x) for x in c.split("/")) for k, c in zip(cols, cells)  # type: ignore[misc]
-            }
-    return table
 
 
 def mcnemar(a: np.ndarray, b: np.ndarray) -> float:

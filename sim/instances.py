@@ -216,6 +216,26 @@ def parse_spec(
     return inst.head(episodes) if episodes is not None else inst
 
 
+PUBLISHED_METHODS = {"ORCA": "orca", "CADRL": "cadrl", "Vanilla MPC": "vanilla", "T-MPC": "tmpc", "WNumMPC": "wnum"}
+
+
+def published_table(readme: Path) -> dict[tuple[int, str], dict[str, tuple[float, float]]]:
+    """The paper's table in the benchmarks README: {(N, 'random'|'crossing'): {method: (success %,
+    extra s)}}, methods named as `maru eval --method` names them (columns found by their header)."""
+    table: dict[tuple[int, str], dict[str, tuple[float, float]]] = {}
+    header: list[str] = []
+    for line in readme.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells[:2] == ["N", "instances"]:
+            header = [PUBLISHED_METHODS.get(c, c) for c in cells]
+        elif header and len(cells) == len(header) and cells[0].isdigit():
+            table[(int(cells[0]), cells[1].lower())] = {
+                method: (float(success), float(extra))
+                for method, (success, extra) in ((m, c.split("/")) for m, c in zip(header[2:], cells[2:]))
+            }
+    return table
+
+
 def shared_benchmarks(repo_root: Path | None = None) -> Path:
     """Where the paper's instance files live: ../shared/benchmarks beside the repository."""
     root = repo_root or Path(__file__).resolve().parents[1]

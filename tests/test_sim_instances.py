@@ -9,6 +9,7 @@ import pytest
 
 from sim.instances import (
     InstanceError,
+    published_table,
     from_chain,
     generate,
     load,
@@ -123,3 +124,17 @@ def test_published_files_load() -> None:
     chain = load(BENCH / "maru-n7-continuous.npy", robots=7)
     assert (chain.episodes, chain.robots, chain.kind) == (101, 7, "alternating")
     np.testing.assert_allclose(chain.goals[0], -chain.starts[0])
+
+
+def test_the_papers_table_is_read_by_its_header(tmp_path) -> None:
+    """Columns are found by name, so a reordered or wider table still reads right."""
+    readme = tmp_path / "README.md"
+    readme.write_text(
+        "Intro text | with a bar\n\n"
+        "| N | instances | WNumMPC | T-MPC | Vanilla MPC |\n|---|---|---|---|---|\n"
+        "| 3 | Random | 99 / 0.41 | 99 / 0.37 | 99 / 0.39 |\n"
+        "| 9 | Crossing | 100 / 1.75 | 90 / 3.27 | 88 / 8.12 |\n"
+    )
+    table = published_table(readme)
+    assert set(table) == {(3, "random"), (9, "crossing")}
+    assert table[(9, "crossing")] == {"wnum": (100.0, 1.75), "tmpc": (90.0, 3.27), "vanilla": (88.0, 8.12)}
