@@ -13,9 +13,9 @@ from deploy.stack_options import DEFAULT_CONFIG, fail, load_config_or_exit, stop
 
 
 def _missing_files(lab) -> list[str]:
-    """Calibration and weight files the configuration names but the disk lacks."""
+    """Calibration, weight and security files the configuration names but the disk lacks."""
     named = [(f"robots[{r.id}].wheels", r.wheels) for r in lab.robots]
-    named += [("projector", lab.projector), ("planner", lab.planner)]
+    named += [("projector", lab.projector), ("planner", lab.planner), ("security", lab.security)]
     for camera in lab.cameras:
         named += [(f"cameras[{camera.name}].intrinsics", camera.intrinsics), (f"cameras[{camera.name}].table", camera.table)]
     return [f"{field}: {path}" for field, path in named if path is not None and not Path(path).is_file()]
