@@ -137,11 +137,16 @@ class Fleet:
     def member_config(self) -> BusConfig:
         """One more session of this host on the fleet's bus (the session recorder's, say): a peer
         of the router this process hosts, or a client of the lab's secure one."""
-        from maru_fleet.bus import BusConfig
-        from maru_fleet.bus.security import lab_client
+        from maru_fleet.bus import BusConfig, BusError
+        from maru_fleet.bus.security import SecurityConfigError, lab_client
 
         base = BusConfig(prefix=self.lab.prefix, connect=(self.endpoint,))
-        return base if self.lab.security is None else lab_client(base, self.lab.security)
+        if self.lab.security is None:
+            return base
+        try:
+            return lab_client(base, self.lab.security)
+        except SecurityConfigError as error:  # every caller reports a bus that cannot open
+            raise BusError(str(error)) from None
 
     def start(self) -> Fleet:
         for spec in children(self.lab, self.lab_file, self.endpoint, self.skip_agents):

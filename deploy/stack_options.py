@@ -53,6 +53,18 @@ def bus_config(prefix: str, connect: list[str] | None, listen: list[str] | None,
         raise fail(errors()[0]["msg"] if callable(errors) else str(error)) from None
 
 
+def check_security_or_exit(lab: LabConfig) -> None:
+    """Read the lab's security file, if it names one, so that a bad one fails once, up front."""
+    if lab.security is None:
+        return
+    from maru_fleet.bus.security import SecurityConfigError, load_security_config
+
+    try:
+        load_security_config(lab.security)
+    except SecurityConfigError as error:
+        raise fail(str(error)) from None
+
+
 def lab_bus_config(lab, prefix: str | None, connect: list[str] | None, listen: list[str] | None):
     """The bus of a process: the command-line prefix and endpoints over the lab's, if any; a client
     of the lab's secure router where the lab names this host's security file."""

@@ -6,6 +6,7 @@ import json
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
+import numpy as np
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -77,11 +78,15 @@ def test_ahead_decides_on_successes_then_on_paired_time() -> None:
     ok, why = ahead([True] * 6, [True] * 5 + [False], times, base)
     assert ok and why == "more successes, McNemar p 1"
     assert not ahead([True] * 5 + [False], everyone, base, times)[0]
-    # Tied successes: faster decides, only where Wilcoxon rejects at alpha (p = 4 / 64 here).
-    assert ahead(everyone, everyone, base, times) == (False, "same successes, faster, Wilcoxon p 0.062")
-    assert ahead(everyone, everyone, base, times, alpha=0.1)[0]
-    assert not ahead(everyone, everyone, times, base, alpha=0.1)[0]
+    # Tied successes: faster decides, by the one-sided signed-rank test (W+ = 1: p = 2 / 64 here).
+    assert ahead(everyone, everyone, base, times) == (True, "same successes, faster, one-sided Wilcoxon p 0.031")
+    assert not ahead(everyone, everyone, base, times, alpha=0.01)[0]
+    assert not ahead(everyone, everyone, times, base, alpha=0.5)[0]
     assert ahead(everyone, everyone, base, base) == (False, "same successes and times")
+    # Many small losses are not outvoted by one large gain, as a mean would let them be.
+    small_losses = [0.1] * 15 + [-10.0]
+    assert np.mean(small_losses) < 0
+    assert not ahead([True] * 16, [True] * 16, small_losses, [0.0] * 16)[0]
     with pytest.raises(ValueError):
         ahead([True], [True, False], [1.0], [1.0, 2.0])
 

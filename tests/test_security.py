@@ -303,6 +303,15 @@ def test_maru_session_records_a_secure_fleet(tmp_path: Path) -> None:
     assert {Keys().fleet_states, Keys().goal(1), Keys().goal(2)} <= set(messages_by_topic(record))
 
 
+def test_maru_session_with_an_unreadable_security_file_fails_in_one_line(tmp_path: Path) -> None:
+    config = _secure_lab_file(tmp_path / "lab", free_port(), tmp_path / "absent.password")
+    (tmp_path / "lab" / "host.yaml").unlink()
+    done = run_session("--config", config, "--instances", "alternating:1", "--run-dir", tmp_path / "run", timeout=60)
+    errors = [line for line in (done.stdout + done.stderr).splitlines() if line.startswith("error: ")]
+    assert done.returncode == 2 and "Traceback" not in done.stdout + done.stderr, done.stderr
+    assert len(errors) == 1 and "host.yaml: cannot read the security configuration" in errors[0], errors
+
+
 def test_estop_release_counts_only_on_the_release_key() -> None:
     keys = Keys("lab")
     stop, release = EStop(active=True, source="x", t=0.0), EStop(active=False, source="x", t=0.0)

@@ -135,3 +135,23 @@ def test_a_corrupt_results_line_is_reported_with_its_number(tmp_path: Path) -> N
     result = CliRunner().invoke(app, ["session", "--resume", str(path), "--instances", "random:3", "--robots", "2"])
     assert result.exit_code == 2, result.output
     assert f"{path}:2: not valid JSON" in result.output and "Traceback" not in result.output
+
+
+def test_a_simulated_session_never_joins_a_real_secure_labs_bus(tmp_path: Path) -> None:
+    """`--driver sim` over a hardware lab on a secure router runs on its own loopback router."""
+    from deploy.commands.session_cmd import session_hash, session_lab
+    from maru_fleet.config import LabConfig, RobotConfig
+
+    host = tmp_path / "host.yaml"
+    real = LabConfig(driver="serial", robots=[RobotConfig(id=1, cradle="/dev/ttyUSB0")],
+                     router="tls/lab-router:7447", security=host)
+    rehearsal = session_lab(real, "sim", None, None, None, False, fresh_port=True)
+    assert rehearsal.security is None and rehearsal.router.startswith("tcp/127.0.0.1:")
+    assert rehearsal.router != real.router
+    simulated = real.model_copy(update={"driver": "sim", "robots": [RobotConfig(id=1)]})
+    kept = session_lab(simulated, None, None, None, None, False, fresh_port=True)
+    assert (kept.router, kept.security) == (real.router, host)  # a simulated lab file chose its router
+    # The security file is this host's, like the router address: the same session on another host.
+    rules, policy = JudgeRules(), OutcomePolicy()
+    assert session_hash(kept, "random:2", 0, rules, policy) == session_hash(
+        kept.model_copy(update={"security": None}), "random:2", 0, rules, policy)

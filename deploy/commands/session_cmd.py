@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import DEFAULT_CONFIG, fail, free_loopback_endpoint, load_config_or_exit
+from deploy.stack_options import DEFAULT_CONFIG, check_security_or_exit, fail, free_loopback_endpoint, load_config_or_exit
 
 KINEMATICS = "diff-drive"
 METHODS = ("auto", "vanilla", "tmpc", "wnum", "orca")
@@ -40,8 +40,11 @@ def session_lab(base, driver: str | None, robots: int | None, method: str | None
         if data["driver"] != "sim":
             raise fail("--occlude blacks out the simulated pattern: use it with --driver sim")
         data["sim"] = {**data["sim"], "occlude": occlude}
-    if fresh_port and data["driver"] == "sim" and data["security"] is None:  # a secure lab keeps its router
+    # A simulated session runs on its own loopback router, unless the lab file itself is a simulated
+    # lab on a secure router; `--driver sim` over a real lab never joins that lab's bus.
+    if fresh_port and data["driver"] == "sim" and (data["security"] is None or base.driver != "sim"):
         data["router"] = free_loopback_endpoint()
+        data["security"] = None
     try:
         return parse_lab_config(data, "session options")
     except ConfigError as error:
@@ -49,12 +52,13 @@ def session_lab(base, driver: str | None, robots: int | None, method: str | None
 
 
 def session_hash(lab, instances: str, seed: int, rules, policy) -> str:
-    """What makes two runs the same session: lab (less port and speed), instances, rules, policy."""
+    """What makes two runs the same session: lab (less its name, port, security file and speed),
+    instances, rules, policy."""
     from dataclasses import asdict
 
     from maru_fleet.results import config_hash
 
-    lab_data = lab.model_dump(mode="json", exclude={"router", "name"})
+    lab_data = lab.model_dump(mode="json", exclude={"router", "name", "security"})
     lab_data["sim"].pop("speed", None)
     return config_hash({"lab": lab_data, "instances": instances, "seed": seed, "rules": asdict(rules),
                         "policy": policy.model_dump()})
@@ -123,6 +127,7 @@ def register(app: typer.Typer) -> None:
         except InstanceError as error:
             raise fail(str(error)) from None
         lab = session_lab(base, driver, inst.robots, method, speed, allow_untrained, fresh_port=True, occlude=occlude)
+        check_security_or_exit(lab)
         if teleport and lab.driver != "sim":
             raise fail("--teleport moves simulated robots only; real robots drive to their starts")
         rules = JudgeRules(goal_threshold=lab.goal_tolerance, collision_distance=2 * lab.physical_radius,

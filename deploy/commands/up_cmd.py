@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from deploy.stack_options import DEFAULT_CONFIG, fail, load_config_or_exit, stop_on_signals
+from deploy.stack_options import DEFAULT_CONFIG, check_security_or_exit, fail, load_config_or_exit, stop_on_signals
 
 
 def _missing_files(lab) -> list[str]:
@@ -78,12 +78,12 @@ def register(app: typer.Typer) -> None:
         """
         from deploy.fleet_stack import Fleet
         from maru_fleet.bus import BusError
-        from maru_fleet.bus.security import SecurityConfigError
 
         lab = load_config_or_exit(config)
         missing = _missing_files(lab)
         if missing:
             raise fail(f"{config} names files that do not exist ({'; '.join(missing)}): calibrate or fix the paths")
+        check_security_or_exit(lab)
         try:
             warnings = calibration_warnings(lab)
         except ValueError as error:
@@ -101,7 +101,7 @@ def register(app: typer.Typer) -> None:
         stop = stop_on_signals()
         try:
             fleet = Fleet(lab, run_dir, echo=None if quiet else sys.stdout, skip_agents=remote)
-        except (BusError, SecurityConfigError) as error:
+        except BusError as error:
             raise fail(str(error)) from None
         with fleet:
             typer.echo(

@@ -49,7 +49,8 @@ class TanhNormal:
     def _log_jacobian(x: torch.Tensor) -> torch.Tensor:
         return 2.0 * (_LOG_2 - x - F.softplus(-2.0 * x))
 
-    def _log_prob_pre_tanh(self, x: torch.Tensor) -> torch.Tensor:
+    def log_prob_pre_tanh(self, x: torch.Tensor) -> torch.Tensor:
+        """log p(tanh(x)) summed over the last dim, from the pre-tanh value (what PPO stores)."""
         return (self.base.log_prob(x) - self._log_jacobian(x)).sum(-1)
 
     def sample_pre_tanh(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,18 +58,18 @@ class TanhNormal:
         no atanh of a saturated action is ever needed."""
         with torch.no_grad():
             x = self.base.sample()
-            return x, self._log_prob_pre_tanh(x)
+            return x, self.log_prob_pre_tanh(x)
 
     def log_prob(self, action: torch.Tensor) -> torch.Tensor:
         """log p(action) summed over the last dim; actions at +-1 are clamped inside by eps."""
         limit = 1.0 - self.eps
         x = torch.atanh(action.clamp(-limit, limit))
-        return self._log_prob_pre_tanh(x)
+        return self.log_prob_pre_tanh(x)
 
     def entropy(self, n_samples: int = 1) -> torch.Tensor:
         """Monte Carlo entropy estimate per row (differentiable, reparameterised)."""
         x = self.base.rsample((n_samples,))
-        return -self._log_prob_pre_tanh(x).mean(0)
+        return -self.log_prob_pre_tanh(x).mean(0)
 
     @property
     def mode(self) -> torch.Tensor:

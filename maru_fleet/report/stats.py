@@ -59,7 +59,8 @@ def ahead(ours: Sequence[bool], theirs: Sequence[bool], ours_time: Sequence[floa
     """Whether a method is ahead of another on paired episodes, and on what grounds.
 
     More successes decide. Where they tie (both at 100%, say) the paper's other figure decides:
-    faster on the paired extra times, significantly so by Wilcoxon at alpha.
+    faster on the paired extra times by a one-sided Wilcoxon test at alpha (one-sided, so a few
+    large gains cannot outvote many small losses, as a mean would let them).
     """
     a, b = np.asarray(ours, dtype=bool), np.asarray(theirs, dtype=bool)
     if a.shape != b.shape:
@@ -70,9 +71,9 @@ def ahead(ours: Sequence[bool], theirs: Sequence[bool], ours_time: Sequence[floa
     diff = np.subtract(ours_time, theirs_time, dtype=float)
     if not np.any(diff):
         return False, "same successes and times"
-    p_time = wilcoxon_signed_rank(ours_time, theirs_time)
-    faster = bool(diff.mean() < 0)
-    return faster and p_time < alpha, f"same successes, {'faster' if faster else 'slower'}, Wilcoxon p {p_time:.2g}"
+    p_faster = float(stats.wilcoxon(diff, alternative="less").pvalue)
+    faster = p_faster < alpha
+    return faster, f"same successes, {'faster' if faster else 'not faster'}, one-sided Wilcoxon p {p_faster:.2g}"
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ class PlannerPolicy(torch.nn.Module):
 
     def evaluate(self, obs: torch.Tensor, raw_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         dist = self.net.distribution(obs)
-        return dist._log_prob_pre_tanh(raw_action), dist.entropy()
+        return dist.log_prob_pre_tanh(raw_action), dist.entropy()
 
     def mean(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs)
