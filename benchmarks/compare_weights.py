@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from maru_fleet.report.stats import mcnemar_exact, wilcoxon_signed_rank  # noqa: E402
+from maru_fleet.report.stats import mcnemar_paired, wilcoxon_signed_rank  # noqa: E402
 from sim.evaluate import evaluate  # noqa: E402
 from sim.instances import Instances, generate, load, shared_benchmarks  # noqa: E402
 from sim.metrics import EpisodeResult  # noqa: E402
@@ -59,7 +59,7 @@ def paired(a: list[EpisodeResult], b: list[EpisodeResult]) -> tuple[float, float
     both = ok_a & ok_b
     extra_a = [e.extra_time for e, k in zip(a, both) if k]
     extra_b = [e.extra_time for e, k in zip(b, both) if k]
-    return mcnemar_exact(int(np.sum(ok_a & ~ok_b)), int(np.sum(ok_b & ~ok_a))), wilcoxon_signed_rank(extra_a, extra_b)
+    return mcnemar_paired(ok_a, ok_b), wilcoxon_signed_rank(extra_a, extra_b)
 
 
 def success_rate(episodes: list[EpisodeResult]) -> float:

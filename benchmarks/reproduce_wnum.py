@@ -7,8 +7,8 @@
 Prints, per instance file: our WNumMPC, the published WNumMPC (read from
 ../shared/benchmarks/README.md), our Vanilla MPC and T-MPC (success % / mean extra time, the
 published way), McNemar exact p-values of WNumMPC against each baseline on the paired episodes'
-successes, Wilcoxon signed-rank p-values on their extra times (where successes tie, time is the
-difference left), and which of the issue's targets hold ("ahead" of a baseline: more successes,
+successes, Wilcoxon signed-rank p-values on their extra times, with the direction the test sees (where
+successes tie, time is the difference left), and which of the issue's targets hold ("ahead" of a baseline: more successes,
 or as many and significantly faster). The diff-drive file runs twice: ideal,
 and with the simulated driver's imperfections (noise, quantisation, dropouts, one period of
 latency, wheel mismatch; a robot whose pose is stale stops, as its live agent stops it). Results
@@ -24,7 +24,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -32,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from maru_fleet.navigation.navigator import make_navigator  # noqa: E402
 from maru_fleet.navigation.planner import Planner, load_planner, planner_filename  # noqa: E402
 from maru_fleet.navigation.presets import PUBLISHED, default_weights  # noqa: E402
-from maru_fleet.report.stats import ahead, mcnemar_exact, wilcoxon_signed_rank  # noqa: E402
+from maru_fleet.report.stats import ahead, mcnemar_paired, paired_direction  # noqa: E402
 from sim.batch import BatchSimulator  # noqa: E402
 from sim.instances import load, published_table, shared_benchmarks  # noqa: E402
 from sim.judge import SUCCESS, JudgeSettings  # noqa: E402
@@ -44,17 +43,10 @@ SETS += [("maru-n7-continuous", "diff-drive", 7, False), ("maru-n7-continuous+im
 METHODS = ("wnum", "vanilla", "tmpc")
 
 
-def mcnemar(a: np.ndarray, b: np.ndarray) -> float:
-    """Exact McNemar p-value on paired per-episode successes."""
-    return mcnemar_exact(int((a & ~b).sum()), int((~a & b).sum()))
-
-
 def paired_time(ours: list[float], theirs: list[float]) -> str:
-    """Which method is faster on the paired episodes, with the Wilcoxon signed-rank p-value."""
-    diff = np.asarray(ours) - np.asarray(theirs)
-    if not np.any(diff):
-        return "equal"
-    return f"wnum {'faster' if diff.mean() < 0 else 'slower'} p {wilcoxon_signed_rank(ours, theirs):.2g}"
+    """Which method is faster on the paired episodes, by the signed-rank test, and its p-value."""
+    direction, p = paired_direction(ours, theirs)
+    return direction if direction == "equal" else f"wnum {direction} p {p:.2g}"
 
 
 def simulation_digest() -> bytes:
@@ -139,10 +131,9 @@ def main() -> int:
         if pub:
             line += f" | published wnum {pub[0]:.0f}% / {pub[1]:.2f}s"
         if "wnum" in res:
-            w = np.array(res["wnum"]["success"])
             for base in ("vanilla", "tmpc"):
                 if base in res:
-                    line += f" | p(wnum vs {base}) {mcnemar(w, np.array(res[base]['success'])):.2g}"
+                    line += f" | p(wnum vs {base}) {mcnemar_paired(res['wnum']['success'], res[base]['success']):.2g}"
                     line += f", time {paired_time(res['wnum']['episode_extra'], res[base]['episode_extra'])}"
         print(line, flush=True)
         out[name] = {"results": res, "published_wnum": pub}

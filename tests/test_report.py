@@ -20,6 +20,8 @@ from maru_fleet.report.episodes import EpisodeFileError, load_episodes, load_man
 from maru_fleet.report.markdown import mixed_instance_sets
 from maru_fleet.report.stats import (
     ahead,
+    mcnemar_paired,
+    paired_direction,
     compare_methods,
     mcnemar_exact,
     success_drop,
@@ -68,6 +70,23 @@ def test_wilcoxon_signed_rank_on_a_small_paired_sample() -> None:
     assert wilcoxon_signed_rank([1.0, 2.0], [1.0, 2.0]) == 1.0
     with pytest.raises(ValueError):
         wilcoxon_signed_rank([1.0], [1.0, 2.0])
+
+
+def test_paired_helpers_count_discordant_pairs_and_read_direction_from_ranks() -> None:
+    # Discordant pairs 1 (only ours) and 8 (only theirs): as mcnemar_exact(1, 8).
+    ours = [True] * 2 + [False] * 8 + [True] * 5
+    theirs = [False] * 2 + [True] * 8 + [True] * 5
+    ours[1] = True
+    theirs[1] = True
+    assert mcnemar_paired(ours, theirs) == pytest.approx(mcnemar_exact(1, 8))
+    with pytest.raises(ValueError):
+        mcnemar_paired([True], [True, False])
+    # Fifteen small losses and one large gain: the mean says faster, the ranks say slower.
+    ours_t, theirs_t = [0.1] * 15 + [-10.0], [0.0] * 16
+    direction, p = paired_direction(ours_t, theirs_t)
+    assert np.mean(ours_t) < 0 and direction == "slower"
+    assert p == pytest.approx(wilcoxon_signed_rank(ours_t, theirs_t))
+    assert paired_direction([1.0, 2.0], [1.0, 2.0]) == ("equal", 1.0)
 
 
 def test_ahead_decides_on_successes_then_on_paired_time() -> None:

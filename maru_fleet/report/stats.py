@@ -54,6 +54,27 @@ def wilcoxon_signed_rank(a: Sequence[float], b: Sequence[float]) -> float | None
     return float(stats.wilcoxon(x, y, alternative="two-sided").pvalue)
 
 
+def mcnemar_paired(ours: Sequence[bool], theirs: Sequence[bool]) -> float:
+    """Exact McNemar p-value of two methods' per-episode successes on the same episodes."""
+    a, b = np.asarray(ours, dtype=bool), np.asarray(theirs, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples differ in length: {a.size} and {b.size}")
+    return mcnemar_exact(int((a & ~b).sum()), int((~a & b).sum()))
+
+
+def paired_direction(ours: Sequence[float], theirs: Sequence[float]) -> tuple[str, float | None]:
+    """('faster' | 'slower' | 'equal', two-sided Wilcoxon p) of our times against theirs.
+
+    The direction is the one the signed-rank test sees (the smaller one-sided p), not the sign of
+    the mean: a few failures counted at the time limit can pull a mean against most episodes.
+    """
+    diff = np.subtract(ours, theirs, dtype=float)
+    if not np.any(diff):
+        return "equal", wilcoxon_signed_rank(ours, theirs)
+    less, greater = (float(stats.wilcoxon(diff, alternative=side).pvalue) for side in ("less", "greater"))
+    return ("faster" if less < greater else "slower"), wilcoxon_signed_rank(ours, theirs)
+
+
 def ahead(ours: Sequence[bool], theirs: Sequence[bool], ours_time: Sequence[float],
           theirs_time: Sequence[float], alpha: float = 0.05) -> tuple[bool, str]:
     """Whether a method is ahead of another on paired episodes, and on what grounds.
@@ -62,12 +83,10 @@ def ahead(ours: Sequence[bool], theirs: Sequence[bool], ours_time: Sequence[floa
     faster on the paired extra times by a one-sided Wilcoxon test at alpha (one-sided, so a few
     large gains cannot outvote many small losses, as a mean would let them).
     """
-    a, b = np.asarray(ours, dtype=bool), np.asarray(theirs, dtype=bool)
-    if a.shape != b.shape:
-        raise ValueError(f"paired samples differ in length: {a.size} and {b.size}")
-    if a.sum() != b.sum():
-        p = mcnemar_exact(int((a & ~b).sum()), int((~a & b).sum()))
-        return bool(a.sum() > b.sum()), f"{'more' if a.sum() > b.sum() else 'fewer'} successes, McNemar p {p:.2g}"
+    p = mcnemar_paired(ours, theirs)
+    ours_n, theirs_n = int(np.sum(ours)), int(np.sum(theirs))
+    if ours_n != theirs_n:
+        return ours_n > theirs_n, f"{'more' if ours_n > theirs_n else 'fewer'} successes, McNemar p {p:.2g}"
     diff = np.subtract(ours_time, theirs_time, dtype=float)
     if not np.any(diff):
         return False, "same successes and times"

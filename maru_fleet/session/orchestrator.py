@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Literal
 
-
 from maru_fleet.messages import FleetSnapshot
 from maru_fleet.results import EpisodeResult, ResultsWriter
 from maru_fleet.session.control import SessionControl
