@@ -11,7 +11,7 @@ from maru_fleet.navigation.factory import build_navigator
 from maru_fleet.navigation.interaction_kernel import SIGMA_AHEAD, SIGMA_BEHIND, SIGMA_SIDE
 from maru_fleet.navigation.methods import wnum
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
-from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, as_complex
 from maru_fleet.navigation.winding import winding_number
 from maru_fleet.results.outcomes import SUCCESS, TIMEOUT
 from maru_fleet.robot_types import robot_type
@@ -123,9 +123,9 @@ def test_fused_interactions_match_the_definitions_in_every_chunking(monkeypatch)
     valid = rng.uniform(size=(b, m)) > 0.3
     ego_pos, nb_pos = rng.uniform(-1, 1, (b, 2)), rng.uniform(-1, 1, (b, m, 2))
     want_d, want_w = _loop_interactions(traj, nb_traj, nb_vel, valid, ego_pos, nb_pos)
-    args = (costs.as_complex(traj).transpose(0, 2, 1), costs.as_complex(nb_traj).transpose(0, 2, 1),
-            costs.neighbour_frames(costs.as_complex(nb_vel)), costs.neighbour_weights(valid),
-            (costs.as_complex(ego_pos), costs.as_complex(nb_pos)))
+    args = (as_complex(traj).transpose(0, 2, 1), as_complex(nb_traj).transpose(0, 2, 1),
+            costs.neighbour_frames(as_complex(nb_vel)), costs.neighbour_weights(valid),
+            (as_complex(ego_pos), as_complex(nb_pos)))
     for chunk_egos in (1, 2, b):
         monkeypatch.setattr(costs, "CHUNK_ELEMENTS", chunk_egos * c * (h + 1) * m)
         density, wind = costs.interactions(*args)
@@ -148,7 +148,7 @@ def test_windings_count_cut_crossings_and_exact_reversals_like_the_definition() 
     ]
     for vel in (0.0, 0.7j, -0.3):  # the neighbour's frame turns the offsets, not the windings
         for rel in paths:  # rel = neighbour - ego; the neighbour stands at 0, the ego moves
-            ego = costs.as_complex(-rel)
+            ego = as_complex(-rel)
             _, w = costs.interactions(ego[None, 1:, None], np.zeros((1, 8, 1), complex),
                                       costs.neighbour_frames(np.array([[vel]])), np.ones((1, 1)),
                                       (ego[:1], np.zeros((1, 1), complex)))
@@ -275,7 +275,7 @@ def test_no_rollout_travels_beyond_the_controllers_bound(model) -> None:
     )
     ctl = Controller(robot_type(model.name), CostWeights(goal=1.0, obstacle=1.0))
     traj = ctl._rollout.positions(ego)
-    travel = np.abs(traj - costs.as_complex(ego.pos)[:, None, None]).max(axis=(1, 2))
+    travel = np.abs(traj - as_complex(ego.pos)[:, None, None]).max(axis=(1, 2))
     bound = ctl.travel_bound(ego)
     assert np.all(travel <= bound) and (bound - travel).min() < 0.5 * bound.min()  # holds, and is not loose
 

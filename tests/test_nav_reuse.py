@@ -11,7 +11,7 @@ from maru_fleet.config import LAB_TABLE as REAL_TABLE
 from maru_fleet.navigation import costs, methods, scratch
 from maru_fleet.navigation.controller import Controller, CostWeights
 from maru_fleet.navigation.robots import DIFF_DRIVE, HOLONOMIC
-from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, world_to_batches
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, as_complex, world_to_batches
 from maru_fleet.robot_types import robot_type
 from nav_helpers import rollout_complex
 
@@ -29,9 +29,9 @@ def _scene(seed: int, worlds: int = 1, n: int = 5) -> tuple[EgoBatch, NeighbourB
 
 def _interaction_args(ego: EgoBatch, nb: NeighbourBatch, model=HOLONOMIC):
     traj = rollout_complex(model, ego, model.candidates(), 10, 0.1)
-    nb_traj = costs.as_complex(nb.pos[:, None] + 0.1 * np.arange(1, 11)[:, None, None] * nb.vel[:, None])
-    frames = costs.neighbour_frames(costs.as_complex(nb.vel))
-    start = (costs.as_complex(ego.pos), costs.as_complex(nb.pos))
+    nb_traj = as_complex(nb.pos[:, None] + 0.1 * np.arange(1, 11)[:, None, None] * nb.vel[:, None])
+    frames = costs.neighbour_frames(as_complex(nb.vel))
+    start = (as_complex(ego.pos), as_complex(nb.pos))
     return traj, nb_traj, frames, costs.neighbour_weights(nb.valid), start
 
 
@@ -133,7 +133,7 @@ def test_scratch_keeps_one_instance_per_shape_and_drops_the_oldest() -> None:
 
 def test_boundary_density_matches_its_formula() -> None:
     rng = np.random.default_rng(4)
-    traj = costs.as_complex(rng.uniform(-5.0, 5.0, (3, 10, 7, 2)))  # inside, near and far outside
+    traj = as_complex(rng.uniform(-5.0, 5.0, (3, 10, 7, 2)))  # inside, near and far outside
     xmin, xmax, ymin, ymax = REAL_TABLE
     x, y = traj.real, traj.imag
     want = 0.0

@@ -71,7 +71,7 @@ def test_wheel_commands_move_the_robot_at_speed_and_the_clock_follows() -> None:
         test_bus.subscribe(test_bus.keys.clock, Clock, clocks)
         agent_clock = FleetClock()
         agent_clock.follow(test_bus)
-        with SimDriver(config, sim_bus) as sim:
+        with SimDriver(config, sim_bus):
             assert agent_clock.wait_following(5.0), "no Clock from the simulated driver"
             stop = threading.Event()
             start_t = agent_clock.now()

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from maru_fleet.navigation import costs
 from maru_fleet.navigation.prediction import ConstantVelocityPredictor, Predictor
-from maru_fleet.navigation.state import EgoBatch, NeighbourBatch
+from maru_fleet.navigation.state import EgoBatch, NeighbourBatch, as_complex
 
 if TYPE_CHECKING:
     from maru_fleet.robot_types import RobotType
@@ -160,7 +160,7 @@ class Controller:
         """(B,) a distance no candidate's rollout goes beyond: the holonomic rollout keeps the
         current velocity and ramps the command in (T |v| + 0.55 T u_max at H = 10), the
         diff-drive one drives at most at its top speed."""
-        return self._horizon_s * (np.abs(costs.as_complex(ego.vel)) + self.model.max_speed)
+        return self._horizon_s * (np.abs(as_complex(ego.vel)) + self.model.max_speed)
 
     def evaluate(
         self,
@@ -173,23 +173,23 @@ class Controller:
         traj = self._rollout.positions(ego)
         if self.stop_within is not None:
             traj = hold_at_goal(
-                traj, costs.as_complex(ego.pos), costs.as_complex(ego.goal), self.stop_within, self.travel_bound(ego)
+                traj, as_complex(ego.pos), as_complex(ego.goal), self.stop_within, self.travel_bound(ego)
             )
         predicted = self.predictor.predict(nb, self.horizon, self.dt)  # (B, M, H, 2)
         # (B, H, M): a view when the predictor works step-major, as the constant-velocity one does
-        nb_traj = costs.as_complex(predicted.transpose(0, 2, 1, 3))
-        ego_pos = costs.as_complex(ego.pos)
+        nb_traj = as_complex(predicted.transpose(0, 2, 1, 3))
+        ego_pos = as_complex(ego.pos)
 
-        goal = costs.goal_cost(traj, costs.as_complex(ego.goal), ego_pos, self._freeze_goal)
+        goal = costs.goal_cost(traj, as_complex(ego.goal), ego_pos, self._freeze_goal)
         goal = costs.shift_to_best(goal, self._goal_w)
         nb_weights = costs.neighbour_weights(nb.valid)
         winds = self.winding is not None and self._wind_w > 0.0 and np.count_nonzero(nb.valid) > 0
         density, w = costs.interactions(
             traj,
             nb_traj,
-            costs.neighbour_frames(costs.as_complex(nb.vel)),
+            costs.neighbour_frames(as_complex(nb.vel)),
             nb_weights,
-            (ego_pos, costs.as_complex(nb.pos)) if winds else None,
+            (ego_pos, as_complex(nb.pos)) if winds else None,
         )
         if self.table is not None and self.weights.boundary > 0.0:
             density += self.weights.boundary * costs.boundary_density(traj, self.table)

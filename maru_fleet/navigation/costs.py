@@ -20,7 +20,6 @@ import numpy as np
 from maru_fleet.navigation import interaction_kernel as kernel
 from maru_fleet.navigation.interaction_kernel import SIGMA_SIDE
 from maru_fleet.navigation.scratch import SMALL_BATCH, cached
-from maru_fleet.navigation.state import as_complex
 
 GOAL_SCALE = 4.0  # the published code's factor on the summed goal distance
 WALL_DIVISOR = 4.0  # see boundary_density
