@@ -8,7 +8,10 @@ each robot at its own phase, through `sim.imperfections` when the driver is impe
 pose server's estimator (`maru_fleet.pose.estimator.PoseEstimator`, one snapshot every 50 ms
 at its own phase), one agent core per robot (`maru_fleet.agent_core.AgentCore`, as `maru agent`
 builds it, every 100 ms at its own phase) and the session's live judge
-(`maru_fleet.session.judge.EpisodeJudge`). Transport on the bus is a fixed delay per hop.
+(`maru_fleet.session.judge.EpisodeJudge`). Transport on the bus is a fixed delay per hop. With a
+camera (`camera_ms`) the pose server's fusion (`maru_fleet.pose.fusion`) takes a robot whose pattern
+drops out from camera frames: every robot's true pose with the tracker's measured error
+(`benchmarks/bench_tracker.py`), stamped when the frame is taken; the frames are not rendered.
 
 Every effect is a switch (`Effects`), so a run with all of them off is the batch simulator's
 episode and a run with all of them on is the live stack's, and in between each effect's share of
@@ -38,6 +41,7 @@ from calibration.wheels import DEFAULT_WHEELS, WheelModel, wheel_speeds  # noqa:
 from maru_fleet.agent import AgentSettings, build_core  # noqa: E402
 from maru_fleet.messages import FleetSnapshot, Goal, RobotState, RobotStatus  # noqa: E402
 from maru_fleet.pose.estimator import PoseEstimator, PoseSettings  # noqa: E402
+from maru_fleet.pose.fusion import pattern_and_camera  # noqa: E402
 from maru_fleet.results import JudgeRules  # noqa: E402
 from maru_fleet.session.judge import EpisodeJudge  # noqa: E402
 from sim.batch import episode_offsets  # noqa: E402
@@ -57,6 +61,8 @@ from sim.physics import MaruPhysics  # noqa: E402
 PHYSICS_MS = 10
 ROBOTS = 7
 RULES = JudgeRules(goal_threshold=0.30, collision_distance=0.30, time_limit=30.0, v_max=0.6)
+CAMERA_DELAY_MS = 5  # a frame's detection (4.2 ms) and its way to the pose server
+CAMERA_SIGMA = (0.0008, float(np.radians(0.5)))  # the tracker's error: 0.09 mm median in position, 0.5 deg
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,7 @@ class Effects:
     calibrated: bool = False       # agents know each robot's true wheels (a perfect `maru calibrate wheels`)
     agent: tuple[tuple[str, object], ...] = ()  # AgentSettings fields overridden
     pose: tuple[tuple[str, object], ...] = ()  # PoseSettings fields overridden
+    camera_ms: int | None = None   # an overhead camera's frame period (the simulated camera's: 125); None: none
 
 
 EFFECTS: dict[str, Effects] = {
@@ -99,6 +106,7 @@ class EpisodeOutcome:
     extra_time: float
     start_turn_deg: float  # mean |heading - facing goal| at the start
     decision_age_ms: float
+    camera_switches: int = 0  # robots the pose server took from the pattern to the camera
 
 
 class Emulator:
@@ -122,6 +130,7 @@ class Emulator:
         )
         self.projector = ProjectorCalibration()
         self.estimator = PoseEstimator(self.projector, PoseSettings(**dict(effects.pose)))
+        self.fusion = pattern_and_camera(self.estimator)
         self.cores = {
             rid: build_core(AgentSettings(robot_id=rid, method=method, fleet_size=n, seed=seed, **dict(effects.agent)))
             for rid in self.ids
@@ -140,6 +149,11 @@ class Emulator:
         else:
             self.agent_phase = np.zeros(n, dtype=int)
         self.dropout = np.zeros(n)
+        if effects.camera_ms:  # a generator of its own: the same dropouts and losses with and without a camera
+            self.camera_rng = np.random.default_rng([seed, 11])
+            self.camera_phase = int(self.camera_rng.integers(0, effects.camera_ms))
+        self.sources = dict.fromkeys(self.ids, "none")
+        self.switches = 0
         self.ms = 0
         self.seq = 0
         self.ages: list[float] = []
@@ -227,6 +241,22 @@ class Emulator:
                                  battery_mv=3900, yaw_deg=0.0, pitch_deg=0.0, roll_deg=0.0, t=now_ms / 1000)
             heapq.heappush(events, (now_ms + self.fx.transport_ms[0], 0, self._next(), "status", status))
 
+    def _frame(self, now: float, ms: int, events: list) -> None:
+        """A camera frame: every robot's true pose with the tracker's error, stamped when it is taken."""
+        pos, _vel, heading, _ = self.physics.snapshot()
+        pos = pos + self.camera_rng.normal(0.0, CAMERA_SIGMA[0], pos.shape)
+        heading = heading + self.camera_rng.normal(0.0, CAMERA_SIGMA[1], heading.shape)
+        heapq.heappush(events, (ms + CAMERA_DELAY_MS, 0, self._next(), "camera", (now, pos, heading)))
+
+    def _snapshot(self, now: float) -> FleetSnapshot:
+        """The pose server's tick; counts the robots it takes from the pattern to the camera."""
+        snap = self.fusion.snapshot(now, self._next())
+        for rid in self.ids:
+            source = self.fusion.source(rid)
+            self.switches += source == "camera" and self.sources[rid] == "pattern"
+            self.sources[rid] = source
+        return snap
+
     def _next(self) -> int:
         self.seq += 1
         return self.seq
@@ -250,7 +280,7 @@ class Emulator:
     def _place(self, starts: np.ndarray, goals: np.ndarray) -> None:
         heading = np.arctan2(goals[:, 1] - starts[:, 1], goals[:, 0] - starts[:, 0])
         self.physics.set_poses({rid: (float(x), float(y), float(h)) for rid, (x, y), h in zip(self.ids, starts, heading)})
-        self.estimator.forget()
+        self.fusion.forget()
         self.events.clear()
         self.latest = None
         for core in self.cores.values():
@@ -268,7 +298,7 @@ class Emulator:
                                           y=float(goals[i, 1]), t=self.ms / 1000, face=True))
         for _ in range(60):
             self._advance(50, None)
-            if np.all(facing_errors(self.estimator.snapshot(self.ms / 1000, 0), self.ids, goals) < 0.15):
+            if np.all(facing_errors(self.fusion.snapshot(self.ms / 1000, 0), self.ids, goals) < 0.15):
                 break
 
     def _episode(self, k: int) -> EpisodeOutcome:
@@ -285,10 +315,11 @@ class Emulator:
         turn = float(np.degrees(np.abs((heading - facing + np.pi) % (2 * np.pi) - np.pi)).mean())
         judge = EpisodeJudge(k, self.ids, goals, RULES)
         self.ages = []
+        self.switches = 0
         self._advance(int(RULES.time_limit * 1000) + 2000, judge)
         verdict = judge.verdict if judge.done else "timeout"
         return EpisodeOutcome(k, verdict, float(judge.extra_times().mean()), turn,
-                              float(np.mean(self.ages) * 1e3) if self.ages else float("nan"))
+                              float(np.mean(self.ages) * 1e3) if self.ages else float("nan"), self.switches)
 
     def _advance(self, duration_ms: int, judge: EpisodeJudge | None) -> None:
         """Run the fleet for `duration_ms` (or until the judge decides)."""
@@ -302,6 +333,11 @@ class Emulator:
                 _, _, _, kind, payload = heapq.heappop(events)
                 if kind == "status":
                     self.estimator.update(payload)
+                    self.fusion.pattern_seen(payload.robot_id, payload.t)
+                elif kind == "camera":
+                    t, pos, heading = payload
+                    for i, rid in enumerate(self.ids):
+                        self.fusion.camera_seen(rid, t, float(pos[i, 0]), float(pos[i, 1]), float(heading[i]))
                 elif kind == "snapshot":
                     self.latest = payload
                     if judge is not None and fx.judge == "snapshot":
@@ -310,12 +346,15 @@ class Emulator:
                     rid, right, left, t = payload
                     self.physics.command(rid, right, left)
                     self.estimator.command(rid, t, _speed(right, left))
+                    self.fusion.camera.command(rid, t, _speed(right, left))
             if ms % PHYSICS_MS == 0:
                 self._reports(ms, events)
                 if fx.velocity == "truth" and fx.state == "snapshot":
                     self._note_velocity(now)
+            if fx.camera_ms and (ms - self.camera_phase) % fx.camera_ms == 0:
+                self._frame(now, ms, events)
             if (ms - self.pose_phase) % fx.pose_ms == 0:
-                snap = self.estimator.snapshot(now, self._next())
+                snap = self._snapshot(now)
                 heapq.heappush(events, (ms + fx.transport_ms[1], 1, self._next(), "snapshot", snap))
             if fx.judge == "truth" and judge is not None and ms % 100 == 0 and ms % PHYSICS_MS == 0:
                 judge.observe(self._exact_snapshot(now))
@@ -336,6 +375,8 @@ class Emulator:
         later = [step + (-step) % PHYSICS_MS, step + (PHYSICS_MS - 1 - step) % PHYSICS_MS,
                  step + (self.pose_phase - step) % self.fx.pose_ms, end]
         later.extend(step + (int(p) - step) % 100 for p in self.agent_phase)
+        if self.fx.camera_ms:
+            later.append(step + (self.camera_phase - step) % self.fx.camera_ms)
         if self.events:
             later.append(max(self.events[0][0], step))
         return min(later)
@@ -377,6 +418,8 @@ def summary(name: str, rows: list[EpisodeOutcome], reference: list[EpisodeOutcom
     extra = np.mean([r.extra_time for r in rows])
     text = f"{name:<28} {ok:3d}/{len(rows):<3d} {extra:6.2f} s  turn {np.mean([r.start_turn_deg for r in rows]):5.1f} deg  " \
            f"age {np.nanmean([r.decision_age_ms for r in rows]):5.1f} ms"
+    if any(r.camera_switches for r in rows):
+        text += f"  to the camera {sum(r.camera_switches for r in rows)} times"
     if reference is not None:
         by = {r.index: r for r in reference}
         pairs = [(r, by[r.index]) for r in rows if r.index in by]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -148,3 +148,13 @@ class PoseFusion:
     def disagreement(self, robot_id: int) -> float | None:
         robot = self._robots.get(robot_id)
         return robot.disagreement if robot is not None else None
+
+
+def pattern_and_camera(pattern: PoseEstimator, settings: FusionSettings | None = None) -> PoseFusion:
+    """The pattern's estimator beside a camera track of its settings, as the pose server fuses them.
+
+    Camera poses arrive in world units, so the camera track needs no projector calibration; its
+    frames come less often than reports, so a longer step between two of them is still motion.
+    """
+    camera = replace(pattern.settings, jump_reset=max(pattern.settings.jump_reset, 0.5))
+    return PoseFusion(pattern, PoseEstimator(settings=camera), settings)

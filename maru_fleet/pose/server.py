@@ -6,7 +6,6 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 
@@ -16,7 +15,7 @@ from maru_fleet.clock import FleetClock
 from maru_fleet.messages import CameraDetections, FleetSnapshot, RobotStatus, WheelCommand
 from maru_fleet.pose.cameras import CameraView
 from maru_fleet.pose.estimator import PoseEstimator
-from maru_fleet.pose.fusion import FusionSettings, PoseFusion
+from maru_fleet.pose.fusion import FusionSettings, pattern_and_camera
 
 log = logging.getLogger(__name__)
 
@@ -41,9 +40,7 @@ class PoseServer:
         self.bus = bus
         self.wheels = wheels or {}
         self.estimator = estimator
-        # The camera track needs no projector calibration: its poses arrive in world units.
-        camera_settings = replace(estimator.settings, jump_reset=max(estimator.settings.jump_reset, 0.5))
-        self.fusion = PoseFusion(estimator, PoseEstimator(settings=camera_settings), fusion)
+        self.fusion = pattern_and_camera(estimator, fusion)
         self.cameras = list(cameras)
         self.clock = clock
         self.period = 1.0 / rate_hz
