@@ -220,11 +220,15 @@ def main() -> int:
                         "none: no figures); reading a recording takes minutes on a loaded machine")
     args = parser.parse_args()
     if args.reprint:
-        totals = {}
+        totals, read_from = {}, {}
         for path in args.reprint:
             for key, rows in json.loads(path.read_text())["totals"].items():
                 method, _, side = key.partition("|")
-                totals.setdefault((method, side), []).extend(Row(**r) for r in rows)
+                if (method, side) in read_from:
+                    parser.error(f"{path} and {read_from[(method, side)]} both hold {method}, {side}: "
+                                 "--reprint pairs runs of different methods or drivers; give one of them")
+                read_from[(method, side)] = path
+                totals[(method, side)] = [Row(**r) for r in rows]
         print_totals(totals)
         return 0
 
