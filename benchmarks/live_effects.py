@@ -332,8 +332,7 @@ class Emulator:
             while events and events[0][0] <= ms:
                 _, _, _, kind, payload = heapq.heappop(events)
                 if kind == "status":
-                    self.estimator.update(payload)
-                    self.fusion.pattern_seen(payload.robot_id, payload.t)
+                    self.fusion.report(payload)
                 elif kind == "camera":
                     t, pos, heading = payload
                     for i, rid in enumerate(self.ids):
@@ -345,8 +344,7 @@ class Emulator:
                 elif kind == "wheels":
                     rid, right, left, t = payload
                     self.physics.command(rid, right, left)
-                    self.estimator.command(rid, t, _speed(right, left))
-                    self.fusion.camera.command(rid, t, _speed(right, left))
+                    self.fusion.command(rid, t, _speed(right, left))
             if ms % PHYSICS_MS == 0:
                 self._reports(ms, events)
                 if fx.velocity == "truth" and fx.state == "snapshot":

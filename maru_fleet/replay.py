@@ -179,6 +179,7 @@ class _RobotReplayer:
 
     def __init__(self, make_core: CoreFactory, first: Plan, keep: int) -> None:
         self.core = make_core(first.robot_id, RecordedMethod.of(first))
+        self.lead = self.core.lead  # the lab's, for the plans that predicted
         self.row = RobotReplay(first.robot_id, first.method)
         self.keep = keep
 
@@ -205,9 +206,9 @@ class _RobotReplayer:
             return
         row.compared += 1
         row.late_snapshot += index.newer_than(snapshot, plan.t)
-        if plan.sent is None:
-            core.lead = None  # the agent did not predict: a plan that did names the commands it used
-        elif core.lead is not None:
+        # A plan that predicted names the commands it used; one that did not is decided without prediction.
+        core.lead = self.lead if plan.sent is not None else None
+        if core.lead is not None:
             core.own.replace(plan.sent)  # the commands between decisions (turns, stops) are not in the recording
         outcome = core.decide(snapshot, plan.t, estopped=False)
         difference = _plan_difference(plan, outcome)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from maru_fleet.messages import FleetSnapshot, PoseSource, RobotState
+from maru_fleet.messages import FleetSnapshot, PoseSource, RobotState, RobotStatus
 from maru_fleet.pose.estimator import PoseEstimator
 
 log = logging.getLogger(__name__)
@@ -65,12 +65,18 @@ class PoseFusion:
     def _robot(self, robot_id: int) -> _Robot:
         return self._robots.setdefault(robot_id, _Robot())
 
-    def pattern_seen(self, robot_id: int, t: float) -> None:
-        """After a pattern report went into `pattern`: track how long the pattern has been continuous."""
-        robot = self._robot(robot_id)
+    def report(self, status: RobotStatus) -> None:
+        """A robot's pattern report: into the pattern's estimator, and how long the pattern has been continuous."""
+        self.pattern.update(status)
+        robot, t = self._robot(status.robot_id), status.t
         if t - robot.pattern_last > self.settings.pattern_stale_after:
             robot.pattern_fresh_since = t
         robot.pattern_last = max(robot.pattern_last, t)
+
+    def command(self, robot_id: int, t: float, speed: float) -> None:
+        """A commanded linear speed: both estimators correct the lag of their fit with it."""
+        self.pattern.command(robot_id, t, speed)
+        self.camera.command(robot_id, t, speed)
 
     def camera_seen(self, robot_id: int, t: float, x: float, y: float, heading: float) -> None:
         """A camera pose in world units; compared with the pattern where both saw the robot."""

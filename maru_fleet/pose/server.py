@@ -39,7 +39,6 @@ class PoseServer:
     ) -> None:
         self.bus = bus
         self.wheels = wheels or {}
-        self.estimator = estimator
         self.fusion = pattern_and_camera(estimator, fusion)
         self.cameras = list(cameras)
         self.clock = clock
@@ -73,8 +72,7 @@ class PoseServer:
     def _on_status(self, status: RobotStatus, _key: str) -> None:
         with self._lock:
             self._follow_clock()
-            self.estimator.update(status)
-            self.fusion.pattern_seen(status.robot_id, status.t)
+            self.fusion.report(status)
             self._received += 1
 
     def _camera_callback(self, view: CameraView):
@@ -106,8 +104,7 @@ class PoseServer:
         v, _psi = model.to_motion(np.array([cmd.right], dtype=float), np.array([cmd.left], dtype=float))
         with self._lock:
             self._follow_clock()
-            self.estimator.command(cmd.robot_id, cmd.t, float(v[0]))
-            self.fusion.camera.command(cmd.robot_id, cmd.t, float(v[0]))
+            self.fusion.command(cmd.robot_id, cmd.t, float(v[0]))
 
     def flagged(self) -> dict[int, float]:
         """Robots whose pattern and camera positions disagree now (median distance, world units)."""
