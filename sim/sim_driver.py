@@ -51,7 +51,10 @@ from sim.sim_topics import SimRobotTruth, SimTeleport, SimTruth, teleport_key, t
 log = logging.getLogger(__name__)
 
 INT16 = (-32768, 32767)
-_BEHIND_RESET_S = 0.25  # wall seconds behind schedule before the pacing gives up catching up
+_BEHIND_RESET_S = 0.25  # wall seconds behind schedule before a faster-than-real simulation gives up catching up
+# At 1x fleet time is wall time and the world does not pause when the host stalls: the physics
+# catches up this far before the pacing gives up (and simulation time jumps to wall time).
+_BEHIND_RESET_REAL_TIME_S = 1.0  # within the drivers' 1 s command stamp tolerance
 
 
 class CradleLink(Protocol):
@@ -157,9 +160,11 @@ class SimDriver:
 
     @property
     def time(self) -> float:
-        """Simulation time now: fleet seconds (wall time when speed is 1)."""
-        if self.config.speed == 1.0:
-            return time.time()
+        """Simulation time of the last physics step: fleet seconds (wall time, to a step, at speed 1).
+
+        It is the physics' own clock at every speed, so reported positions and their stamps agree
+        even while the simulation catches up after the host stalled.
+        """
         return self._t0 + self.physics.steps * self.config.physics_dt
 
     def set_poses(self, poses: dict[int, tuple[float, float, float]]) -> None:
@@ -233,23 +238,33 @@ class SimDriver:
 
     def _run(self) -> None:
         dt, speed = self.config.physics_dt, self.config.speed
+        real_time = speed == 1.0
+        behind_limit = _BEHIND_RESET_REAL_TIME_S if real_time else _BEHIND_RESET_S
         wall0, step0 = time.monotonic(), self.physics.steps
+        if real_time:
+            self._t0 = time.time() - step0 * dt
         warned = False
         while not self._stop.is_set():
+            delay = wall0 + (self.physics.steps + 1 - step0) * dt / speed - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                break
+            if delay < -behind_limit:
+                if not warned:
+                    log.warning(
+                        "the simulation fell %.1f s behind %gx real time (a stalled or overloaded host); %s",
+                        -delay, speed, "its robots froze that long while fleet time went on" if real_time
+                        else "it runs slower",
+                    )
+                    warned = True
+                wall0, step0 = time.monotonic() - dt / speed, self.physics.steps  # this step is due now
+                if real_time:
+                    self._t0 = time.time() - (step0 + 1) * dt
             self.physics.step()
             t = self.time
             self.authority.publish(t)
             if self._core is not None:
                 self._core.poll(t)
             self._report(t)
-            delay = wall0 + (self.physics.steps - step0) * dt / speed - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            elif delay < -_BEHIND_RESET_S:
-                if not warned:
-                    log.warning("the simulation cannot keep up with %gx real time; it runs slower", speed)
-                    warned = True
-                wall0, step0 = time.monotonic(), self.physics.steps
 
     def _report(self, t: float) -> None:
         cfg, imp = self.config, self.config.imperfections
