@@ -214,7 +214,7 @@ def main() -> int:
                         help="write every row and figure to this file (rewritten after each live run)")
     parser.add_argument("--reprint", type=Path, nargs="+", default=None, metavar="JSON",
                         help="print the summaries and paired tests of saved --json files together (runs of one "
-                        "method each, say), run nothing")
+                        "method each, say; runs of other seeds are pooled), run nothing")
     parser.add_argument("--figures-seeds", type=int, nargs="*", default=None,
                         help="measure the live path's figures on the recordings of these seeds (default: the first; "
                         "none: no figures); reading a recording takes minutes on a loaded machine")
@@ -224,11 +224,14 @@ def main() -> int:
         for path in args.reprint:
             for key, rows in json.loads(path.read_text())["totals"].items():
                 method, _, side = key.partition("|")
-                if (method, side) in read_from:
-                    parser.error(f"{path} and {read_from[(method, side)]} both hold {method}, {side}: "
-                                 "--reprint pairs runs of different methods or drivers; give one of them")
+                pooled = totals.setdefault((method, side), [])
+                new_rows = [Row(**r) for r in rows]
+                if {r.index for r in pooled} & {r.index for r in new_rows}:
+                    parser.error(f"{path} and {read_from[(method, side)]} both hold {method}, {side} on the same "
+                                 "episodes: --reprint pools runs of other seeds and pairs other methods or drivers; "
+                                 "give one of them")
                 read_from[(method, side)] = path
-                totals[(method, side)] = [Row(**r) for r in rows]
+                pooled.extend(new_rows)
         print_totals(totals)
         return 0
 
