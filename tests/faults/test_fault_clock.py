@@ -307,8 +307,11 @@ def test_a_stalled_clock_stops_every_robot_and_the_fleet_comes_back(fast_stack: 
         os.kill(pid, signal.SIGCONT)
         marks["resumed"] = time.monotonic()
 
-    def hang(judge, _snapshot) -> None:
-        if "hung" not in marks and judge.elapsed > 1.0:
+    def driving_since(start: float) -> set[int]:
+        return {c.robot_id for t, c in list(commands) if t > start and (c.right, c.left) != (0, 0)}
+
+    def hang(judge, _snapshot) -> None:  # once every robot drives (a loaded host can hold one back a moment)
+        if "hung" not in marks and judge.elapsed > 1.0 and driving_since(time.monotonic() - 0.3) == {1, 2, 3}:
             os.kill(pid, signal.SIGSTOP)
             marks["hung"] = time.monotonic()
             threading.Timer(hang_s, resume).start()
@@ -318,9 +321,8 @@ def test_a_stalled_clock_stops_every_robot_and_the_fleet_comes_back(fast_stack: 
     finally:
         subscription.undeclare()
     assert result.outcome == "success" or (hang_s > 1.0 and result.outcome == "lost"), (result.outcome, result.time)
+    assert "hung" in marks, f"robots 1-3 were never all driving at once in the episode ({result.outcome})"
     hung, resumed = marks["hung"], marks["resumed"]
-    driving = {c.robot_id for t, c in commands if hung - 0.3 < t < hung and (c.right, c.left) != (0, 0)}
-    assert driving == {1, 2, 3}, f"robots {driving} were driving when the clock stalled"
     held = {}
     for rid in (1, 2, 3):
         zero = next((t for t, c in commands if c.robot_id == rid and hung < t < resumed and (c.right, c.left) == (0, 0)), None)
