@@ -51,10 +51,11 @@ from sim.sim_topics import SimRobotTruth, SimTeleport, SimTruth, teleport_key, t
 log = logging.getLogger(__name__)
 
 INT16 = (-32768, 32767)
-_BEHIND_RESET_S = 0.25  # wall seconds behind schedule before a faster-than-real simulation gives up catching up
-# At 1x fleet time is wall time and the world does not pause when the host stalls: the physics
-# catches up this far before the pacing gives up (and simulation time jumps to wall time).
-_BEHIND_RESET_REAL_TIME_S = 1.0  # within the drivers' 1 s command stamp tolerance
+# Wall seconds behind schedule before a faster-than-real simulation gives up catching up. At 1x
+# fleet time is wall time and the world does not pause when the host stalls: the physics catches
+# up as far as the gate still takes commands stamped by wall time (`DriverLimits.max_age_s`),
+# then simulation time jumps to wall time.
+_BEHIND_RESET_S = 0.25
 
 
 class CradleLink(Protocol):
@@ -239,10 +240,16 @@ class SimDriver:
     def _run(self) -> None:
         dt, speed = self.config.physics_dt, self.config.speed
         real_time = speed == 1.0
-        behind_limit = _BEHIND_RESET_REAL_TIME_S if real_time else _BEHIND_RESET_S
-        wall0, step0 = time.monotonic(), self.physics.steps
-        if real_time:
-            self._t0 = time.time() - step0 * dt
+        behind_limit = self.config.limits.max_age_s if real_time else _BEHIND_RESET_S
+
+        def pace_from_now() -> tuple[float, int]:
+            """The next step is due now; at 1x simulation time is wall time from here."""
+            steps = self.physics.steps
+            if real_time:
+                self._t0 = time.time() - (steps + 1) * dt
+            return time.monotonic() - dt / speed, steps
+
+        wall0, step0 = pace_from_now()
         warned = False
         while not self._stop.is_set():
             delay = wall0 + (self.physics.steps + 1 - step0) * dt / speed - time.monotonic()
@@ -256,9 +263,7 @@ class SimDriver:
                         else "it runs slower",
                     )
                     warned = True
-                wall0, step0 = time.monotonic() - dt / speed, self.physics.steps  # this step is due now
-                if real_time:
-                    self._t0 = time.time() - (step0 + 1) * dt
+                wall0, step0 = pace_from_now()
             self.physics.step()
             t = self.time
             self.authority.publish(t)

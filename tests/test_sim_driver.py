@@ -9,9 +9,9 @@ import pytest
 
 from calibration.wheels import DEFAULT_WHEELS
 from deploy.loopback_bus import LoopbackNetwork
-from driver_helpers import wait_for
+from driver_helpers import drive, wait_for
 from maru_fleet.clock import FleetClock, fleet_clock
-from maru_fleet.messages import Clock, EStop, RobotStatus, WheelCommand
+from maru_fleet.messages import Clock, EStop, RobotStatus
 from sim.imperfections import ImperfectionConfig, ideal
 from sim.sim_driver import SimDriver, SimDriverConfig, circle_poses
 from sim.sim_topics import SimPose, SimTeleport, SimTruth, teleport_key, truth_key
@@ -29,22 +29,6 @@ class Recorder:
     def snapshot(self) -> list:
         with self.lock:
             return list(self.items)
-
-
-def drive(bus, clock: FleetClock, robot_id: int, right: int, left: int, stop: threading.Event) -> threading.Thread:
-    """A stand-in agent: wheel commands at 10 Hz of fleet time until stopped."""
-    pub = bus.publisher(bus.keys.wheels(robot_id), WheelCommand)
-
-    def run() -> None:
-        seq = 0
-        while not stop.is_set():
-            pub.put(WheelCommand(robot_id=robot_id, right=right, left=left, seq=seq, t=clock.now()))
-            seq += 1
-            clock.sleep(0.1, stop)
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    return thread
 
 
 def test_config_defaults_and_checks() -> None:

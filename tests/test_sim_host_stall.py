@@ -20,8 +20,9 @@ import numpy as np
 from bus_helpers import endpoint, free_port, wait_until
 from calibration.wheels import DEFAULT_WHEELS
 from deploy.launcher import command_argv
+from driver_helpers import drive
 from maru_fleet.bus import Bus, BusConfig
-from maru_fleet.messages import WheelCommand
+from maru_fleet.clock import FleetClock
 from sim.sim_topics import SimTruth
 
 STALL_S = 0.5
@@ -47,19 +48,9 @@ def test_a_stalled_real_time_simulation_catches_up_with_wall_time(tmp_path: Path
             proc = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT)
         try:
             wait_until(lambda: truths, what="the simulated driver's first truth")
-            pub = bus.publisher(bus.keys.wheels(1), WheelCommand, express=True)
             right, left = DEFAULT_WHEELS.to_bytes(np.array([SPEED]), np.array([0.0]))
             stop = threading.Event()
-
-            def drive() -> None:
-                seq = 0
-                while not stop.is_set():
-                    pub.put(WheelCommand(robot_id=1, right=int(right[0]), left=int(left[0]), seq=seq, t=time.time()))
-                    seq += 1
-                    stop.wait(0.1)
-
-            driver = threading.Thread(target=drive, daemon=True)
-            driver.start()
+            agent = drive(bus, FleetClock(), 1, int(right[0]), int(left[0]), stop)  # fleet time is wall time at 1x
             time.sleep(1.0)
             os.kill(proc.pid, signal.SIGSTOP)
             stalled_at = time.time()
@@ -67,7 +58,7 @@ def test_a_stalled_real_time_simulation_catches_up_with_wall_time(tmp_path: Path
             os.kill(proc.pid, signal.SIGCONT)
             time.sleep(1.0)
             stop.set()
-            driver.join(2.0)
+            agent.join(2.0)
         finally:
             proc.terminate()
             proc.wait(10)
